@@ -1,0 +1,353 @@
+"""Skeleton drawing, MP4 rendering through imageio-ffmpeg's ffmpeg, contact sheets and probing."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from gesturegen import skeleton
+from gesturegen.audio import SAMPLE_RATE, load_audio  # 16 kHz: the rate of waves given as arrays
+
+DEFAULT_SIZE = (1280, 720)  # px (width, height), the canvas keypoints are made for
+REFERENCE_HEIGHT = 720  # px; line widths below are for this height and scale with it
+BODY_THICKNESS = 4  # px at 720 p
+HAND_THICKNESS = 2  # px at 720 p
+FACE_THICKNESS = 1  # px at 720 p, a thin contour as in OpenPose renders
+SHIFT = 4  # fractional bits of cv2 coordinates: 1/16 px precision for anti-aliased lines
+COORD_LIMIT = 1 << 20  # px; larger coordinates are clamped so the fixed-point form fits int32
+FACE_COLOR = (255, 255, 255)  # BGR, OpenPose draws the face white
+# BGR per finger (thumb .. pinky), the brightest of OpenPose's hand palette for each finger.
+FINGER_COLORS = [(0, 0, 255), (0, 255, 255), (150, 255, 0), (255, 150, 0), (255, 0, 255)]
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff"}
+PIPE_SIZE = 1 << 20  # bytes; a larger pipe lets ffmpeg read a whole frame per wake-up
+X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "23", "-pix_fmt", "yuv420p"]
+AAC_ARGS = ["-c:a", "aac", "-b:a", "128k"]
+STDERR_TAIL = 1500  # characters of ffmpeg's stderr quoted in an error
+
+
+def ffmpeg_exe() -> str:
+    """Path of the ffmpeg binary that imageio-ffmpeg ships (no system ffmpeg needed)."""
+    try:
+        import imageio_ffmpeg
+    except ImportError as e:
+        raise RuntimeError("imageio-ffmpeg is not installed; pip install imageio-ffmpeg") from e
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError as e:
+        raise RuntimeError(f"imageio-ffmpeg found no ffmpeg binary: {e}") from e
+
+
+class _Painter:
+    """Edge lists grouped by colour, so one frame costs a few cv2 calls instead of ~110."""
+
+    def __init__(self, height: int, face_color=FACE_COLOR):
+        scale = height / REFERENCE_HEIGHT
+        self.body = [(np.array([e]), c) for e, c in zip(skeleton.BODY_EDGES, skeleton.EDGE_COLORS)]
+        self.body_thickness = max(1, round(BODY_THICKNESS * scale))
+        self.hand_thickness = max(1, round(HAND_THICKNESS * scale))
+        self.face_thickness = max(1, round(FACE_THICKNESS * scale))
+        self.face = np.array(skeleton.FACE_EDGES)
+        self.face_color = tuple(int(v) for v in face_color)
+        hand = np.array(skeleton.HAND_EDGES)
+        # Finger of an edge: its far point's place within the hand (1..4 thumb, 5..8 index, ...).
+        far = hand[:, 1]
+        start = np.where(far >= skeleton.HAND_RIGHT.start, skeleton.HAND_RIGHT.start,
+                         skeleton.HAND_LEFT.start)
+        local = far - start
+        finger = (local - 1) // 4
+        self.hands = [(hand[finger == k], FINGER_COLORS[k]) for k in range(5)]
+
+    def draw(self, canvas: np.ndarray, kp: np.ndarray) -> np.ndarray:
+        kp = np.asarray(kp, dtype=np.float32)
+        if kp.shape != (skeleton.NUM_KEYPOINTS, 3):
+            raise ValueError(f"expected keypoints of shape (137, 3), got {kp.shape}")
+        valid = (kp[:, 2] > 0) & np.isfinite(kp).all(axis=1)
+        xy = np.nan_to_num(kp[:, :2]).clip(-COORD_LIMIT, COORD_LIMIT)
+        pts = np.rint(xy * (1 << SHIFT)).astype(np.int32)
+
+        def lines(edges, color, thickness):
+            edges = edges[valid[edges[:, 0]] & valid[edges[:, 1]]]
+            if len(edges):
+                cv2.polylines(canvas, list(pts[edges]), False, color, thickness, cv2.LINE_AA, SHIFT)
+
+        lines(self.face, self.face_color, self.face_thickness)
+        for edges, color in self.hands:
+            lines(edges, color, self.hand_thickness)
+        for edges, color in self.body:
+            lines(edges, color, self.body_thickness)
+        return canvas
+
+
+def draw_skeleton(canvas: np.ndarray, kp: np.ndarray, face_color=FACE_COLOR) -> np.ndarray:
+    """Draw one (137, 3) pose onto a BGR uint8 canvas in place (OpenPose look); returns it.
+
+    Edges with an endpoint of confidence 0 (or a non-finite value) are skipped.
+    """
+    return _Painter(canvas.shape[0], face_color).draw(canvas, kp)
+
+
+def fit_keypoints(keypoints: np.ndarray, source=DEFAULT_SIZE, size=DEFAULT_SIZE) -> np.ndarray:
+    """Map pixel keypoints made for canvas `source` (w, h) onto `size`: uniform scale, centred."""
+    kp = np.array(keypoints, dtype=np.float32, copy=True)
+    (sw, sh), (w, h) = source, size
+    if (sw, sh) == (w, h):
+        return kp
+    scale = min(w / sw, h / sh)
+    kp[..., 0] = kp[..., 0] * scale + (w - sw * scale) / 2
+    kp[..., 1] = kp[..., 1] * scale + (h - sh * scale) / 2
+    return kp
+
+
+def _check_keypoints(keypoints) -> np.ndarray:
+    kp = np.asarray(keypoints, dtype=np.float32)
+    if kp.ndim != 3 or kp.shape[1:] != (skeleton.NUM_KEYPOINTS, 3):
+        raise ValueError(f"expected keypoints of shape (F, 137, 3), got {kp.shape}")
+    if len(kp) == 0:
+        raise ValueError("no frames to render: the keypoint sequence is empty")
+    return kp
+
+
+def _check_size(size) -> tuple[int, int]:
+    w, h = (int(v) for v in size)
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise ValueError(f"video size must be even and at least 16x16 (H.264 yuv420p), got {w}x{h}")
+    return w, h
+
+
+class _Background:
+    """Frames to draw on: a flat colour, a still image, or a looping video decoded by ffmpeg."""
+
+    def __init__(self, background, size, fps, color=(0, 0, 0)):
+        w, h = size
+        self.frame = np.empty((h, w, 3), np.uint8)
+        self.proc = None
+        if background is None:
+            self.frame[:] = color
+            return
+        path = Path(background)
+        if not path.is_file():
+            raise ValueError(f"background {path} does not exist or is not a file; "
+                             "give an image or a video")
+        if path.suffix.lower() in IMAGE_SUFFIXES:
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                raise ValueError(f"background {path} is not a readable image")
+            cv2.resize(image, (w, h), dst=self.frame, interpolation=cv2.INTER_AREA)
+            return
+        self.path = path
+        cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-nostdin",
+               "-stream_loop", "-1", "-i", str(path), "-an", "-sn",
+               "-vf", f"fps={fps},scale={w}:{h}", "-f", "rawvideo", "-pix_fmt", "bgr24", "pipe:1"]
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err)
+        self.next()  # fail now, before any encoding, if the video cannot be decoded
+
+    def next(self) -> np.ndarray:
+        """The frame to draw the next pose on (the same array each call)."""
+        if self.proc is not None:
+            view, got = memoryview(self.frame).cast("B"), 0
+            while got < len(view):
+                n = self.proc.stdout.readinto(view[got:])
+                if not n:
+                    message = _tail(self.err)
+                    self.close()
+                    raise ValueError(f"background {self.path} could not be decoded as a video "
+                                     f"(use an image or a video ffmpeg reads): {message}")
+                got += n
+        return self.frame
+
+    def close(self):
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait()
+            self.proc.stdout.close()
+            self.err.close()
+            self.proc = None
+
+
+def _tail(err_file) -> str:
+    err_file.seek(0)
+    text = err_file.read().decode("utf-8", "replace").strip()
+    return text[-STDERR_TAIL:] or "(no message)"
+
+
+def _audio_wave(audio, num_samples: int) -> np.ndarray:
+    """The soundtrack as float32 16 kHz mono, trimmed or zero-padded to `num_samples`."""
+    if isinstance(audio, (str, os.PathLike)):
+        wave = load_audio(audio)
+    else:
+        wave = np.asarray(audio, dtype=np.float32).reshape(-1)
+    out = np.zeros(num_samples, np.float32)
+    n = min(num_samples, len(wave))
+    out[:n] = wave[:n]
+    return out
+
+
+def _atomic(path):
+    from gesturegen.writers import atomic_path
+    return atomic_path(path)
+
+
+def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
+    w, h = size
+    cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
+           "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{w}x{h}",
+           "-framerate", repr(float(fps)), "-i", "pipe:0"]
+    if wav:
+        cmd += ["-i", wav]
+    cmd += ["-map", "0:v:0"] + (["-map", "1:a:0"] if wav else [])
+    cmd += X264_ARGS + (AAC_ARGS if wav else [])
+    return cmd + ["-fps_mode", "passthrough", "-movflags", "+faststart", "-f", "mp4", tmp_out]
+
+
+def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAULT_SIZE,
+                 background=None, progress: bool = False, *, canvas=DEFAULT_SIZE,
+                 audio_path=None) -> Path:
+    """Write an H.264 (+ AAC) MP4 of a (F, 137, 3) keypoint sequence; exactly F video frames.
+
+    `audio` (or `audio_path`) is a file path or a float32 16 kHz wave, trimmed or padded to
+    F / fps seconds. `background` is an image or a (looping) video, resized to `size`.
+    Keypoints are in pixels of `canvas` (w, h) and are scaled when `size` differs.
+    """
+    kp = _check_keypoints(keypoints)
+    size = _check_size(size)
+    if fps <= 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    kp = fit_keypoints(kp, canvas, size)
+    audio = audio if audio is not None else audio_path
+    out_path = Path(out_path)
+    with tempfile.TemporaryDirectory(prefix="gesturegen-render-") as tmp_dir:
+        wav = None
+        if audio is not None:
+            import soundfile
+            wav = os.path.join(tmp_dir, "audio.wav")
+            soundfile.write(wav, _audio_wave(audio, round(len(kp) / fps * SAMPLE_RATE)),
+                            SAMPLE_RATE, subtype="FLOAT")
+        back = _Background(background, size, fps)
+        try:
+            with _atomic(out_path) as tmp_out:
+                _encode(kp, str(tmp_out), size, fps, wav, back, progress)
+        finally:
+            back.close()
+    return out_path
+
+
+def _encode(kp, tmp_out, size, fps, wav, back, progress):
+    """Draw every frame on one reused canvas and pipe it as yuv420p to one ffmpeg process."""
+    from tqdm import tqdm
+
+    w, h = size
+    painter = _Painter(h)
+    frame = np.empty((h, w, 3), np.uint8)
+    yuv = np.empty((h * 3 // 2, w), np.uint8)
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(_encoder_cmd(tmp_out, size, fps, wav), stdin=subprocess.PIPE,
+                                stderr=err, stdout=subprocess.DEVNULL)
+        try:
+            fcntl.fcntl(proc.stdin.fileno(), 1031, PIPE_SIZE)  # F_SETPIPE_SZ; best effort
+        except OSError:
+            pass
+        try:
+            for pose in tqdm(kp, disable=not progress, file=sys.stderr, unit="frame",
+                             desc="render", leave=False):
+                np.copyto(frame, back.next())
+                painter.draw(frame, pose)
+                cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420, dst=yuv)
+                proc.stdin.write(yuv.data)
+            proc.stdin.close()
+        except BrokenPipeError:
+            pass  # ffmpeg died; its exit status and stderr below say why
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        rc = proc.wait()
+        if rc != 0:
+            raise RuntimeError(f"ffmpeg failed (exit status {rc}) writing {tmp_out}: {_tail(err)}")
+
+
+def _crop_box(kp: np.ndarray, margin: float = 0.08):
+    """One (x0, y0, x1, y1) box around all valid points of all frames, with a margin."""
+    valid = (kp[..., 2] > 0) & np.isfinite(kp).all(axis=-1)
+    if not valid.any():
+        raise ValueError("no keypoint with confidence > 0 in any frame; nothing to draw")
+    xy = kp[..., :2][valid]
+    (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
+    pad = margin * max(x1 - x0, y1 - y0, 1.0)
+    return x0 - pad, y0 - pad, x1 + pad, y1 + pad
+
+
+def contact_sheet(keypoints, out_png, every: int = 8, columns: int | None = None,
+                  tile_height: int = 360, background=(255, 255, 255)) -> Path:
+    """A PNG of every `every`-th frame (0, every, ...), each cropped to the person's box
+    (one box shared by all frames), tiled in one row, or a grid of `columns` tiles per row."""
+    kp = _check_keypoints(keypoints)
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    chosen = kp[::every]
+    x0, y0, x1, y1 = _crop_box(chosen)
+    scale = tile_height / (y1 - y0)
+    tile_w = max(2, int(round((x1 - x0) * scale)))
+    cols = len(chosen) if columns is None else max(1, min(int(columns), len(chosen)))
+    rows = -(-len(chosen) // cols)
+    sheet = np.empty((rows * tile_height, cols * tile_w, 3), np.uint8)
+    sheet[:] = background
+    painter = _Painter(tile_height, face_color=(90, 90, 90))
+    for i, pose in enumerate(chosen):
+        r, c = divmod(i, cols)
+        tile = sheet[r * tile_height:(r + 1) * tile_height, c * tile_w:(c + 1) * tile_w]
+        p = pose.copy()
+        p[:, 0] = (p[:, 0] - x0) * scale
+        p[:, 1] = (p[:, 1] - y0) * scale
+        painter.draw(tile, p)
+    out_png = Path(out_png)
+    with _atomic(out_png) as tmp:
+        ok, data = cv2.imencode(".png", sheet)
+        if not ok:
+            raise RuntimeError(f"OpenCV could not encode the contact sheet for {out_png}")
+        Path(tmp).write_bytes(data.tobytes())
+    return out_png
+
+
+def _run_ffmpeg(args, what) -> subprocess.CompletedProcess:
+    proc = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin"] + args,
+                          capture_output=True)
+    if proc.returncode != 0:
+        tail = proc.stderr.decode("utf-8", "replace").strip()[-STDERR_TAIL:]
+        raise RuntimeError(f"ffmpeg could not read {what}: {tail}")
+    return proc
+
+
+def probe(path) -> dict:
+    """Streams of a media file, measured with the bundled ffmpeg (it has no ffprobe):
+    num_video_frames, video_codec, width, height, fps, audio_codec, audio_duration (s)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path} does not exist; nothing to probe")
+    info = _run_ffmpeg(["-i", str(path), "-f", "null", "-t", "0", "-"], path).stderr.decode(
+        "utf-8", "replace")
+    out = dict(num_video_frames=0, video_codec=None, audio_codec=None, audio_duration=0.0,
+               width=0, height=0, fps=0.0)
+    video = re.search(r"Stream #0:\d+.*?: Video: (\w+).*?, (\d+)x(\d+).*?, ([\d.]+) fps", info)
+    if video:
+        out.update(video_codec=video[1], width=int(video[2]), height=int(video[3]),
+                   fps=float(video[4]))
+        stats = _run_ffmpeg(["-i", str(path), "-map", "0:v:0", "-c", "copy", "-f", "null", "-"],
+                            path).stderr.decode("utf-8", "replace")
+        frames = re.findall(r"frame=\s*(\d+)", stats)
+        out["num_video_frames"] = int(frames[-1]) if frames else 0
+    audio = re.search(r"Stream #0:\d+.*?: Audio: (\w+).*?, (\d+) Hz", info)
+    if audio:
+        out["audio_codec"], rate = audio[1], int(audio[2])
+        pcm = _run_ffmpeg(["-i", str(path), "-map", "0:a:0", "-ac", "1", "-f", "s16le", "-"],
+                          path).stdout
+        out["audio_duration"] = len(pcm) / 2 / rate  # 2 bytes per mono s16 sample
+    return out
