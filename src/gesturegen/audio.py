@@ -62,8 +62,9 @@ def _read(path: str) -> tuple[np.ndarray, int]:
     try:
         data, sr = sf.read(path, dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as e:
+        reason = getattr(e, "error_string", None) or str(e)  # libsndfile's text, without the path
         raise ValueError(
-            f"{path}: not readable as audio ({e}); use wav, flac, ogg or mp3") from e
+            f"{path}: not readable as audio ({reason}); use wav, flac, ogg or mp3") from e
     return data, int(sr)
 
 
