@@ -159,8 +159,8 @@ def main():
     print(f"{'benchmark':<{width}}  {'median':>14}  {'time/ours':>9}")
     for name, value, ratio in rows:
         print(f"{name:<{width}}  {value:>14}  {ratio:>9}")
-    print(f"(render: {args.frames} frames x {args.repeats} repeats; mel: {args.mel_repeats} repeats;"
-          f" {os.cpu_count()} CPUs; time/ours > 1 means slower than ours)")
+    print(f"(render: {args.frames} frames x {args.repeats} repeats; mel: {args.mel_repeats} "
+          f"repeats; {os.cpu_count()} CPUs; time/ours > 1 means slower than ours)")
 
 
 if __name__ == "__main__":

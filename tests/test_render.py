@@ -51,8 +51,9 @@ def first_frame(mp4) -> np.ndarray:
 def test_cli_render_has_every_frame_and_the_audio_duration(tmp_path):
     kp = moving_pose(30)
     src = write_keypoints_json(tmp_path / "kp.json", kp)
-    wav = tmp_path / "speech.wav"
-    sf.write(wav, 0.1 * np.sin(np.arange(int(2.5 * SR)) / 9).astype(np.float32), SR)
+    wav = tmp_path / "speech.flac"  # any format load_audio reads: stereo 22.05 kHz FLAC here
+    tone = 0.1 * np.sin(np.arange(int(2.5 * 22050)) / 9).astype(np.float32)
+    sf.write(wav, np.stack([tone, tone], -1), 22050)
     out = tmp_path / "out.mp4"
     result = CliRunner().invoke(main, ["--quiet", "render", str(src), "-o", str(out),
                                        "--audio", str(wav), "--strip", str(tmp_path / "s.png")])
@@ -66,7 +67,7 @@ def test_cli_render_has_every_frame_and_the_audio_duration(tmp_path):
     assert info["audio_duration"] == pytest.approx(30 / FPS, abs=0.07)  # trimmed to the video
     assert (tmp_path / "s.png").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.json", "out.mp4", "s.png",
-                                                          "speech.wav"]
+                                                          "speech.flac"]
 
 
 def test_short_audio_is_padded_and_silent_render_has_no_audio(tmp_path):
@@ -120,6 +121,23 @@ def test_failing_ffmpeg_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setattr(render, "X264_ARGS", ["-c:v", "no_such_encoder"])
     with pytest.raises(RuntimeError, match="ffmpeg failed"):
         render.render_video(moving_pose(5), tmp_path / "x.mp4", size=(W, H), canvas=(W, H))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupted_render_leaves_no_file(tmp_path, monkeypatch):
+    calls = []
+    draw = render._Painter.draw
+
+    def interrupt_at_frame_3(self, canvas, kp):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return draw(self, canvas, kp)
+
+    monkeypatch.setattr(render._Painter, "draw", interrupt_at_frame_3)
+    with pytest.raises(KeyboardInterrupt):
+        render.render_video(moving_pose(10), tmp_path / "x.mp4", size=(W, H), canvas=(W, H),
+                            audio=np.zeros(SR, np.float32))
     assert list(tmp_path.iterdir()) == []
 
 
