@@ -1,0 +1,74 @@
+"""`gesturegen train`: train a recipe (vae, regression, sdt-bp, sdt-vae, frame-bp) into a run folder."""
+
+from __future__ import annotations
+
+import click
+
+RECIPES = ["vae", "regression", "sdt-bp", "sdt-vae", "frame-bp"]  # mirrors train.runs.RECIPES
+PRESETS = ["sdt", "small", "tiny"]
+
+
+@click.command()
+@click.option("--recipe", type=click.Choice(RECIPES), default=None,
+              help="What to train (required unless --resume).")
+@click.option("--data", type=click.Path(file_okay=False), default=None,
+              help="Speaker folder in the SDT layout (processed_137.csv, stats.json).")
+@click.option("-o", "--out", type=click.Path(), default=None, help="Run folder to create.")
+@click.option("--preset", type=click.Choice(PRESETS), default="sdt", show_default=True,
+              help="Model size: sdt (paper), small (CPU), tiny (tests).")
+@click.option("--epochs", type=int, default=None, help="Epochs to train [default: 100].")
+@click.option("--steps", type=int, default=None, help="Steps to train (instead of --epochs).")
+@click.option("--batch-size", type=int, default=32, show_default=True,
+              help="Global batch size, split over processes.")
+@click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate.")
+@click.option("--template-lr-scale", type=float, default=1.0, show_default=True,
+              help="Learning-rate multiplier of the learned templates' own optimiser.")
+@click.option("--lr-schedule", type=click.Choice(["multistep", "none"]), default="multistep",
+              show_default=True, help="x0.1 at epochs E-10 and E-2 (90%/98% of --steps).")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+              show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--norm", type=click.Choice(["BN", "IN", "IN*"]), default=None,
+              help="Normalisation [default: IN* for generators, BN for the VAE].")
+@click.option("--global-pose", is_flag=True,
+              help="Global neck-relative poses instead of the hierarchical form.")
+@click.option("--template-dim", type=int, default=32, show_default=True)
+@click.option("--vae", type=click.Path(file_okay=False), default=None,
+              help="A `--recipe vae` run whose mu are the fixed templates (sdt-vae).")
+@click.option("--resume", type=click.Path(file_okay=False), default=None,
+              help="Continue this run folder from its last checkpoint.")
+@click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
+              show_default=True, help="bf16 autocast where the device supports it.")
+@click.option("--checkpoint-every", type=int, default=None,
+              help="Checkpoint (and validate) every N steps [default: every epoch].")
+@click.option("--keep-checkpoints", type=int, default=5, show_default=True,
+              help="Step checkpoints kept besides last.pt (0 keeps all).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.pass_context
+def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, resume, precision,
+          checkpoint_every, keep_checkpoints, quiet):
+    """Train a gesture generator or the template VAE on one speaker.
+
+    \b
+    gesturegen train --recipe sdt-bp --data DATA/speaker -o runs/bp --preset small --steps 2000
+    torchrun --nproc_per_node 2 -m gesturegen train --recipe regression ...
+    """
+    if recipe is None and resume is None:
+        raise click.UsageError("give --recipe NAME (or --resume RUN)")
+    from gesturegen.train.loop import train as run_training  # torch loads only here
+    from gesturegen.train.setup import TrainOptions
+
+    quiet = quiet or bool((ctx.obj or {}).get("quiet"))
+    options = TrainOptions(
+        recipe=recipe, data=data, out=out, preset=preset, epochs=epochs, steps=steps,
+        batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
+        lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
+        hierarchical=not global_pose, template_dim=template_dim, vae=vae, resume=resume,
+        precision=precision, checkpoint_every=checkpoint_every,
+        keep_checkpoints=keep_checkpoints, quiet=quiet)
+    summary = run_training(options)
+    if summary.get("main", True) and not quiet:
+        losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())
+        click.echo(f"{summary['run']}: step {summary['step']}/{summary['total']}  {losses}  "
+                   f"({summary['wall_s']:.1f} s)", err=True)

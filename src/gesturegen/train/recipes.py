@@ -1,0 +1,111 @@
+"""What each recipe trains and how it scores a batch: the modules DDP wraps and their losses."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gesturegen.train.models import CLIP_FRAMES
+
+LAMBDA_REG = 1.0  # weight of the L1 regression loss (reference LAMBDA_REG)
+LAMBDA_TEMPLATE_KL = 0.1  # weight of KL(batch templates || N(0, 1)) (reference LAMBDA_CLIP_KL)
+LAMBDA_VAE_KL = 0.1  # weight of the VAE's KL term (reference POSE2POSE.LAMBDA_KL)
+
+
+def template_kl(codes: torch.Tensor) -> torch.Tensor | None:
+    """KL(N(batch mean, batch var) || N(0, 1)) per dimension, averaged; None while degenerate.
+
+    Frame-wise codes (B, D, F) pool their frames. The reference skips the term while any
+    dimension has zero variance (as at the zero initialisation), and so do we.
+    """
+    if codes.dim() == 3:
+        codes = codes.permute(0, 2, 1).reshape(-1, codes.shape[1])
+    mu, var = codes.mean(dim=0), codes.var(dim=0)
+    if codes.shape[0] < 2 or not bool((var != 0).all()):
+        return None
+    return 0.5 * (-torch.log(var) + mu ** 2 + var - 1).mean()
+
+
+class GeneratorNet(nn.Module):
+    """Generator plus its per-clip templates: learned (bp), fixed (vae) or none (regression)."""
+
+    def __init__(self, generator, num_clips: int, kind: str, fixed=None):
+        super().__init__()
+        self.model = generator
+        self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
+        dim = generator.template_dim
+        if kind in ("bp", "frame-bp"):
+            shape = (num_clips, dim, CLIP_FRAMES) if kind == "frame-bp" else (num_clips, dim)
+            self.templates = nn.Parameter(torch.zeros(shape))  # zero init, as the paper
+        elif kind == "vae":
+            self.register_buffer("templates", torch.as_tensor(fixed, dtype=torch.float32))
+        else:
+            self.templates = None
+
+    def forward(self, mel, poses, index, noise=None):
+        code = None if self.templates is None else self.templates[index]
+        pred = self.model(mel, poses.shape[1], code)
+        return pred, code
+
+    def losses(self, out, poses):
+        pred, code = out
+        l1 = F.l1_loss(pred.float(), poses)
+        losses = {"l1": l1}
+        loss = LAMBDA_REG * l1
+        if self.kind in ("bp", "frame-bp"):
+            kl = template_kl(code.float())
+            if kl is not None:
+                losses["kl"] = kl
+                loss = loss + LAMBDA_TEMPLATE_KL * kl
+        losses["loss"] = loss
+        return loss, losses
+
+    @torch.no_grad()
+    def predict(self, mel, num_frames, gen: torch.Generator):
+        """Validation output; conditional runs draw a random training template per clip, as
+        the reference validates."""
+        code = None
+        if self.templates is not None:
+            rows = torch.randint(self.templates.shape[0], (mel.shape[0],), generator=gen)
+            code = self.templates[rows.to(self.templates.device)]
+        return self.model(mel, num_frames, code)
+
+
+class VAENet(nn.Module):
+    """The template VAE trained to reconstruct pose clips (L1 + 0.1 KL)."""
+
+    kind = "vae-train"
+    templates = None
+
+    def __init__(self, vae):
+        super().__init__()
+        self.model = vae
+
+    def forward(self, mel, poses, index, noise=None):
+        mu, logvar = self.model.encoder(poses)
+        eps = torch.zeros_like(mu) if noise is None else noise.to(mu)
+        recon = self.model.decoder(mu + torch.exp(0.5 * logvar) * eps)
+        return recon, mu, logvar
+
+    def losses(self, out, poses):
+        recon, mu, logvar = (t.float() for t in out)
+        l1 = F.l1_loss(recon, poses)
+        kl = 0.5 * (-logvar + mu ** 2 + torch.exp(logvar) - 1).mean()
+        loss = LAMBDA_REG * l1 + LAMBDA_VAE_KL * kl
+        return loss, {"l1": l1, "kl": kl, "loss": loss}
+
+    @torch.no_grad()
+    def predict_poses(self, poses):
+        mu, _ = self.model.encoder(poses)
+        return self.model.decoder(mu)
+
+    @torch.no_grad()
+    def encode_all(self, poses, batch_size: int, device) -> torch.Tensor:
+        """mu (N, D) of every clip, in eval mode: each training clip's template."""
+        was = self.model.training
+        self.model.eval()
+        rows = [self.model.encoder(poses[i:i + batch_size].to(device))[0].float().cpu()
+                for i in range(0, poses.shape[0], batch_size)]
+        self.model.train(was)
+        return torch.cat(rows)

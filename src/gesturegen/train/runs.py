@@ -1,0 +1,165 @@
+"""The run folder: config.json, atomic checkpoints, metrics.jsonl, templates.npy, load_run."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+import numpy as np
+import torch
+
+from gesturegen.train.models import build_generator, build_template_vae
+from gesturegen.writers import atomic_path
+
+RUN_FORMAT = "gesturegen-train-run"
+RUN_VERSION = 1
+CKPT_FORMAT = "gesturegen-checkpoint"
+CKPT_RE = re.compile(r"^step_(\d{7,})\.pt$")
+RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp")
+# How each recipe conditions the generator: runtime template kind and generator input kind.
+TEMPLATE_KIND = {"vae": "vae", "regression": "none", "sdt-bp": "bp", "sdt-vae": "vae",
+                 "frame-bp": "frame-bp"}
+
+
+def config_path(run_dir) -> str:
+    return os.path.join(os.fspath(run_dir), "config.json")
+
+
+def read_config(run_dir) -> dict:
+    """config.json of a run folder, checked for format and version."""
+    path = config_path(run_dir)
+    if not os.path.isfile(path):
+        raise ValueError(f"{run_dir}: not a training run (no config.json); give the folder "
+                         "`gesturegen train -o` wrote")
+    try:
+        with open(path, encoding="utf-8") as f:
+            config = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: unreadable run config ({e})") from e
+    if config.get("format") != RUN_FORMAT or config.get("version") != RUN_VERSION:
+        raise ValueError(f"{path}: not a gesturegen run config of version {RUN_VERSION}")
+    return config
+
+
+def write_json(path, obj) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+
+
+def build_model(config: dict):
+    """The module a run trains (generator or VAE), freshly initialised from its config."""
+    m = config["model"]
+    if m["kind"] == "vae":
+        return build_template_vae(m["preset"], norm=m["norm"], code_dim=m["template_dim"])
+    template = {"none": None, "frame-bp": "frame"}.get(config["template"]["kind"], "clip")
+    return build_generator(m["preset"], template_dim=m["template_dim"], norm=m["norm"],
+                           template=template)
+
+
+def checkpoint_dir(run_dir) -> str:
+    return os.path.join(os.fspath(run_dir), "checkpoints")
+
+
+def save_checkpoint(run_dir, state: dict, step: int) -> str:
+    """Write checkpoints/step_XXXXXXX.pt and last.pt atomically; return the step file."""
+    folder = checkpoint_dir(run_dir)
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"step_{step:07d}.pt")
+    state = dict(state, format=CKPT_FORMAT, step=step)
+    for target in (path, os.path.join(folder, "last.pt")):
+        with atomic_path(target) as tmp:
+            torch.save(state, tmp)
+    return path
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """A checkpoint dict (weights only, nothing pickled beyond tensors and containers)."""
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except (OSError, RuntimeError, EOFError) as e:
+        raise ValueError(f"{path}: unreadable checkpoint ({e})") from e
+    if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
+        raise ValueError(f"{path}: not a gesturegen checkpoint")
+    return state
+
+
+def last_checkpoint(run_dir) -> str:
+    path = os.path.join(checkpoint_dir(run_dir), "last.pt")
+    if not os.path.isfile(path):
+        raise ValueError(f"{run_dir}: has no checkpoint yet (checkpoints/last.pt); "
+                         "start it again without --resume")
+    return path
+
+
+def save_templates(run_dir, templates) -> None:
+    """templates.npy: (N, D) clip templates ((N, D, F) for frame-wise ones), float32."""
+    array = np.asarray(templates, dtype=np.float32)
+    with atomic_path(os.path.join(os.fspath(run_dir), "templates.npy")) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, array)
+
+
+class MetricsLog:
+    """metrics.jsonl: one JSON object a line, appended and flushed as training goes."""
+
+    def __init__(self, run_dir, resume_step: int | None = None):
+        self.path = os.path.join(os.fspath(run_dir), "metrics.jsonl")
+        if resume_step is not None and os.path.exists(self.path):
+            self._truncate(resume_step)
+
+    def _truncate(self, step: int) -> None:
+        """Drop lines past the resumed step so a resumed run's log reads as one run."""
+        with open(self.path, encoding="utf-8") as f:
+            keep = [ln for ln in f if ln.strip() and json.loads(ln).get("step", 0) <= step]
+        with atomic_path(self.path) as tmp:
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.writelines(keep)
+
+    def write(self, **record) -> None:
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+
+
+def read_metrics(run_dir) -> list:
+    path = os.path.join(os.fspath(run_dir), "metrics.jsonl")
+    with open(path, encoding="utf-8") as f:
+        return [json.loads(ln) for ln in f if ln.strip()]
+
+
+def _vae_from_state(vae_config: dict, state_dict):
+    vae = build_template_vae(vae_config["preset"], norm=vae_config["norm"],
+                             code_dim=vae_config["template_dim"])
+    vae.load_state_dict(state_dict)
+    return vae.eval()
+
+
+def load_run(run_dir, checkpoint=None):
+    """(config, model in eval mode, extras) of a run folder, for export and evaluation.
+
+    extras: `templates` (np.ndarray (N, D) or (N, D, F), or None), `vae` (a TemplateVAE in
+    eval mode: the run itself for a VAE run, the fixed-template VAE of an sdt-vae run, else
+    None), `step`, `checkpoint` (path).
+    """
+    config = read_config(run_dir)
+    path = os.fspath(checkpoint) if checkpoint else last_checkpoint(run_dir)
+    state = load_checkpoint(path)
+    model = build_model(config)
+    try:
+        model.load_state_dict(state["model"])
+    except (KeyError, RuntimeError) as e:
+        raise ValueError(f"{path}: weights do not fit the model config.json describes "
+                         f"({str(e).splitlines()[0]})") from e
+    model.eval()
+    templates = state.get("templates")
+    extras = {
+        "templates": None if templates is None else templates.float().cpu().numpy(),
+        "vae": None, "step": int(state["step"]), "checkpoint": path,
+    }
+    if config["model"]["kind"] == "vae":
+        extras["vae"] = model
+    elif "vae" in state and config.get("vae"):
+        extras["vae"] = _vae_from_state(config["vae"], state["vae"])
+    return config, model, extras
