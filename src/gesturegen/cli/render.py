@@ -32,12 +32,12 @@ def _even(size: tuple[int, int]) -> tuple[int, int]:
 
 
 @click.command()
-@click.argument("keypoints", type=click.Path(exists=True, path_type=Path))
+@click.argument("keypoints", type=click.Path(path_type=Path))
 @click.option("-o", "--output", "output", required=True, type=click.Path(path_type=Path),
               help="MP4 file to write.")
-@click.option("--audio", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+@click.option("--audio", type=click.Path(dir_okay=False, path_type=Path),
               help="Soundtrack (any format libsndfile reads); trimmed or padded to the video.")
-@click.option("--background", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+@click.option("--background", type=click.Path(dir_okay=False, path_type=Path),
               help="Image or video to draw on (resized; a video loops).")
 @click.option("--size", callback=_parse_size, metavar="WxH",
               help="Video size [default: the keypoints' canvas, else 1280x720].")
