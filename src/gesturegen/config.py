@@ -1,0 +1,215 @@
+"""The model bundle's `model.json` as one dataclass: what the runtime needs to run a model."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "gesturegen-model"
+FORMAT_VERSION = 1  # bump on any change the runtime of an older version could misread
+
+CONFIG_FILE = "model.json"
+GENERATOR_FILE = "generator.onnx"
+ENCODER_FILE = "template_encoder.onnx"
+DECODER_FILE = "template_decoder.onnx"
+TEMPLATES_FILE = "templates.npy"
+
+TEMPLATE_KINDS = ("bp", "vae", "none")
+QUANTIZE_KINDS = ("none", "int8", "bf16")
+NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
+CLIP_FRAMES = 64  # training clip length, frames (4.27 s at 15 fps)
+
+
+@dataclass
+class MelConfig:
+    """torchaudio MelSpectrogram parameters the generator was trained on (power, no log)."""
+
+    n_fft: int = 512
+    win_length: int = 400  # samples, 25 ms at 16 kHz
+    hop_length: int = 160  # samples, 10 ms at 16 kHz
+    f_min: float = 55.0  # Hz
+    f_max: float = 7500.0  # Hz
+    n_mels: int = 80
+    power: float = 2.0
+    mel_scale: str = "htk"
+    norm: str | None = None
+    center: bool = True
+    pad_mode: str = "reflect"
+
+
+@dataclass
+class WindowConfig:
+    """How long audio is cut: windows of `seconds`, consecutive ones overlapping by `overlap`."""
+
+    seconds: float = 20.0  # s per window; about 1.3 GFLOP/s of audio at paper size
+    overlap: float = 2.0  # s shared by neighbours, cross-faded linearly
+    min_frames: int = CLIP_FRAMES  # shorter audio is padded with silence to this many frames
+
+
+@dataclass
+class ModelConfig:
+    """Everything in `model.json`. Per-call options that are None fall back to these values."""
+
+    name: str
+    mean: list[float]  # (242,) normalisation mean of the model's pose form, stored pixels
+    std: list[float]  # (242,)
+    scale_factor: float = 1.0  # stored pixels -> output pixels (the reference's convention)
+    hierarchical: bool = True  # model space is the parted form (face/hands relative to roots)
+    format_version: int = FORMAT_VERSION
+    sample_rate: int = 16000  # Hz
+    fps: float = 15.0  # frames per second
+    mel: MelConfig = field(default_factory=MelConfig)
+    layout: str = "openpose-137"
+    num_landmarks: int = 121
+    canvas: tuple[int, int] = (1280, 720)  # (width, height) px
+    anchor: tuple[float, float] = (640.0, 300.0)  # where the neck goes on the canvas, px
+    template_kind: str = "bp"  # bp | vae | none
+    template_dim: int = 32
+    num_templates: int = 0  # rows of templates.npy
+    preset: str = "sdt"
+    norm: str = "IN*"
+    quantize: str = "none"  # none | int8 | bf16
+    window: WindowConfig = field(default_factory=WindowConfig)
+    training: dict = field(default_factory=dict)  # data and recipe summary, free form
+    metrics: dict = field(default_factory=dict)  # evaluation figures, free form
+    export: dict = field(default_factory=dict)  # exporter versions, parity figures
+    description: str = ""
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first field that is out of range."""
+        if self.format_version != FORMAT_VERSION:
+            raise ValueError(
+                f"model format version {self.format_version} is not supported by this "
+                f"gesturegen (it reads version {FORMAT_VERSION}); re-export the model with "
+                f"`gesturegen export` or upgrade gesturegen")
+        if len(self.mean) != NUM_STATS or len(self.std) != NUM_STATS:
+            raise ValueError(f"stats mean/std must have {NUM_STATS} values, "
+                             f"got {len(self.mean)}/{len(self.std)}")
+        if not np.all(np.isfinite(self.mean)) or not np.all(np.asarray(self.std) > 0):
+            raise ValueError("stats mean must be finite and std positive")
+        if self.template_kind not in TEMPLATE_KINDS:
+            raise ValueError(f"template kind {self.template_kind!r} not one of {TEMPLATE_KINDS}")
+        if self.quantize not in QUANTIZE_KINDS:
+            raise ValueError(f"quantize {self.quantize!r} not one of {QUANTIZE_KINDS}")
+        if self.template_kind != "none" and self.template_dim < 1:
+            raise ValueError("a model with templates needs template_dim >= 1")
+        if self.num_landmarks != 121 or self.layout != "openpose-137":
+            raise ValueError(f"layout {self.layout}/{self.num_landmarks} is not supported")
+        if self.window.overlap * 2 >= self.window.seconds:
+            raise ValueError("window overlap must be less than half the window")
+
+    @property
+    def mean_2x121(self) -> np.ndarray:
+        return np.asarray(self.mean, dtype=np.float32).reshape(2, 121)
+
+    @property
+    def std_2x121(self) -> np.ndarray:
+        return np.asarray(self.std, dtype=np.float32).reshape(2, 121)
+
+    def to_dict(self) -> dict:
+        """The JSON layout of model.json (nested, stable key order)."""
+        return {
+            "format": FORMAT,
+            "format_version": self.format_version,
+            "name": self.name,
+            "description": self.description,
+            "sample_rate": self.sample_rate,
+            "fps": self.fps,
+            "mel": asdict(self.mel),
+            "layout": self.layout,
+            "num_landmarks": self.num_landmarks,
+            "hierarchical": self.hierarchical,
+            "stats": {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std],
+                      "scale_factor": float(self.scale_factor)},
+            "canvas": {"width": int(self.canvas[0]), "height": int(self.canvas[1])},
+            "anchor": {"x": float(self.anchor[0]), "y": float(self.anchor[1])},
+            "template": {"kind": self.template_kind, "dim": self.template_dim,
+                         "count": self.num_templates},
+            "preset": self.preset,
+            "norm": self.norm,
+            "quantize": self.quantize,
+            "window": asdict(self.window),
+            "inputs": {
+                "mel": "float32 (1, n_mels, T), T = n_samples // hop_length + 1",
+                "template": "float32 (1, dim); absent when template kind is none",
+                "num_frames": "int64 (1,), F = floor(n_samples * fps / sample_rate)",
+            },
+            "outputs": {"poses": "float32 (1, F, 2, 121), normalized model space"},
+            "training": self.training,
+            "metrics": self.metrics,
+            "export": self.export,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "model.json") -> "ModelConfig":
+        """Parse model.json's dict; ValueError naming `source` on a wrong format or version."""
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise ValueError(f"{source}: not a gesturegen model config (format is "
+                             f"{d.get('format') if isinstance(d, dict) else None!r}, "
+                             f"expected {FORMAT!r})")
+        version = d.get("format_version")
+        if version != FORMAT_VERSION:
+            raise ValueError(
+                f"{source}: model format version {version} is not supported (this gesturegen "
+                f"reads version {FORMAT_VERSION}); re-export the model with this version's "
+                f"`gesturegen export`, or install the gesturegen version that wrote it")
+        try:
+            stats, tpl = d["stats"], d.get("template", {})
+            return cls(
+                name=d["name"], description=d.get("description", ""),
+                mean=list(stats["mean"]), std=list(stats["std"]),
+                scale_factor=float(stats.get("scale_factor", 1.0)),
+                hierarchical=bool(d.get("hierarchical", True)), format_version=version,
+                sample_rate=int(d.get("sample_rate", 16000)), fps=float(d.get("fps", 15.0)),
+                mel=MelConfig(**d.get("mel", {})), layout=d.get("layout", "openpose-137"),
+                num_landmarks=int(d.get("num_landmarks", 121)),
+                canvas=(int(d["canvas"]["width"]), int(d["canvas"]["height"]))
+                if "canvas" in d else (1280, 720),
+                anchor=(float(d["anchor"]["x"]), float(d["anchor"]["y"]))
+                if "anchor" in d else (640.0, 300.0),
+                template_kind=tpl.get("kind", "none"), template_dim=int(tpl.get("dim", 0)),
+                num_templates=int(tpl.get("count", 0)), preset=d.get("preset", "sdt"),
+                norm=d.get("norm", "IN*"), quantize=d.get("quantize", "none"),
+                window=WindowConfig(**d.get("window", {})), training=d.get("training", {}),
+                metrics=d.get("metrics", {}), export=d.get("export", {}),
+            )
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"{source}: model config is missing or has a bad field: {e}") from e
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from e
+
+    def save(self, path) -> None:
+        """Write model.json atomically."""
+        from gesturegen.writers import atomic_path
+
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path) -> "ModelConfig":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except FileNotFoundError as e:
+            raise ValueError(f"{path}: no model config; a model folder needs {CONFIG_FILE}") from e
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: model config is not valid JSON ({e})") from e
+        return cls.from_dict(d, source=str(path))
+
+
+def default_anchor(mean_global: np.ndarray, scale_factor: float,
+                   canvas: tuple[int, int] = (1280, 720)) -> tuple[float, float]:
+    """Neck position that centres the mean pose's box on the canvas.
+
+    `mean_global` is the (2, 121) neck-relative mean pose in stored pixels (global form).
+    """
+    xy = np.asarray(mean_global, dtype=np.float64).reshape(2, 121) * scale_factor
+    lo, hi = xy.min(axis=1), xy.max(axis=1)
+    centre = (lo + hi) / 2
+    return (round(float(canvas[0] / 2 - centre[0]), 2), round(float(canvas[1] / 2 - centre[1]), 2))

@@ -1,0 +1,400 @@
+"""Bundle loading, onnxruntime sessions, overlapping windows with cross-fade, and synthesize."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from gesturegen import audio, skeleton, templates
+from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
+                               TEMPLATES_FILE, ModelConfig)
+
+MODELS_DIR = Path(__file__).parent / "models"  # bundled models, one folder each
+DEFAULT_MODEL = "default"
+STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
+BLOCK_SECONDS = 30  # s of source audio per block when streaming
+
+__all__ = ["Model", "load_model", "bundled_models", "plan_windows", "crossfade_into"]
+
+
+def bundled_models() -> list[str]:
+    """Names of the models shipped inside the package."""
+    if not MODELS_DIR.is_dir():
+        return []
+    return sorted(p.name for p in MODELS_DIR.iterdir() if (p / CONFIG_FILE).is_file())
+
+
+def resolve_model_dir(name_or_dir) -> Path:
+    """A bundled name or a folder -> the bundle folder; ValueError listing known names."""
+    text = os.fspath(name_or_dir)
+    path = Path(text).expanduser()
+    if path.is_dir():
+        return path.resolve()
+    if os.sep not in text and "/" not in text and (MODELS_DIR / text).is_dir():
+        return (MODELS_DIR / text).resolve()
+    known = ", ".join(bundled_models()) or "none installed"
+    raise ValueError(f"model {text!r} is neither a bundled model name (known: {known}) "
+                     f"nor a model folder")
+
+
+def session_options(threads: int | None):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.intra_op_num_threads = int(threads) if threads else (os.cpu_count() or 1)
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.log_severity_level = 3  # errors only: the graph warnings mean nothing to a user
+    return opts
+
+
+@lru_cache(maxsize=16)
+def _session(path: str, mtime_ns: int, threads: int | None):
+    import onnxruntime as ort
+
+    try:
+        return ort.InferenceSession(path, session_options(threads),
+                                    providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own exception types
+        raise RuntimeError(f"{path}: onnxruntime cannot load this model ({e}); the bundle may "
+                           f"be damaged or need a newer onnxruntime") from e
+
+
+def get_session(path: Path, threads: int | None = None):
+    """One cached onnxruntime session per (file, version on disk, thread count)."""
+    return _session(str(path), path.stat().st_mtime_ns, threads)
+
+
+@lru_cache(maxsize=8)
+def _file_sha256(path: str, mtime_ns: int) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> list[tuple]:
+    """Cut [0, num_frames) into windows of `window` frames overlapping by at least `overlap`.
+
+    Starts are multiples of `align` frames so each starts on a whole audio sample. The last
+    window ends at num_frames and is at least `window` long, so no window is a short stub.
+    """
+    if num_frames <= window:
+        return [(0, num_frames)]
+    step = max(align, (window - overlap) // align * align)
+    starts = list(range(0, num_frames - window, step))
+    last = (num_frames - window) // align * align
+    if last > starts[-1]:
+        starts.append(last)
+    return [(s, s + window) for s in starts[:-1]] + [(starts[-1], num_frames)]
+
+
+def crossfade_into(out: np.ndarray, chunk: np.ndarray, start: int, prev_end: int) -> None:
+    """Write `chunk` at `start` into `out`, blending linearly over [start, prev_end), the part
+    the previous window already wrote: its weight falls from 1 to 0 as the new one's rises."""
+    n = max(0, min(prev_end - start, len(chunk)))
+    if n:
+        w = ((np.arange(n, dtype=np.float32) + 0.5) / n)[:, None, None]
+        out[start:start + n] = out[start:start + n] * (1 - w) + chunk[:n] * w
+    out[start + n:start + len(chunk)] = chunk[n:]
+
+
+def _read_streaming(path: str) -> np.ndarray:
+    """Long files: downmix and resample block by block into one float32 16 kHz array."""
+    import soundfile as sf
+    import soxr
+
+    with sf.SoundFile(path) as f:
+        sr, total = f.samplerate, f.frames
+        out = np.empty(total * audio.SAMPLE_RATE // sr + 64, dtype=np.float32)
+        resampler = (soxr.ResampleStream(sr, audio.SAMPLE_RATE, 1, dtype="float32",
+                                         quality="HQ") if sr != audio.SAMPLE_RATE else None)
+        n = 0
+        block = BLOCK_SECONDS * sr
+        while True:
+            data = f.read(block, dtype="float32", always_2d=True)
+            last = len(data) < block
+            mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
+            if resampler is not None:
+                mono = resampler.resample_chunk(mono, last=last)
+            if n + len(mono) > len(out):
+                out = np.concatenate([out, np.empty(len(mono), np.float32)])
+            out[n:n + len(mono)] = mono
+            n += len(mono)
+            if last:
+                break
+    return audio.validate_wave(out[:n], path)
+
+
+def read_wave(audio_or_path) -> tuple[np.ndarray, str | None]:
+    """A path or a 16 kHz mono wave -> (validated float32 wave, file name or None)."""
+    if isinstance(audio_or_path, (str, os.PathLike)):
+        path = os.fspath(audio_or_path)
+        try:
+            import soundfile as sf
+
+            seconds = sf.info(path).duration
+        except Exception:  # unreadable: let load_audio say why in its words
+            seconds = 0
+        wave = _read_streaming(path) if seconds > STREAM_SECONDS else audio.load_audio(path)
+        return wave, os.path.basename(path)
+    return audio.validate_wave(audio_or_path, "audio"), None
+
+
+class Model:
+    """A loaded bundle: generator (+ template VAE) sessions, config and templates."""
+
+    def __init__(self, folder, threads: int | None = None):
+        self.folder = Path(folder)
+        self.threads = threads
+        self.config = ModelConfig.load(self.folder / CONFIG_FILE)
+        self._check_files()
+        self.templates = self._load_templates()
+        self._generator = get_session(self.folder / GENERATOR_FILE, threads)
+        self._inputs = {i.name for i in self._generator.get_inputs()}
+        missing = {"mel", "num_frames"} - self._inputs
+        if missing:
+            raise ValueError(f"{self.folder / GENERATOR_FILE}: generator lacks inputs "
+                             f"{sorted(missing)}; re-export it with `gesturegen export`")
+
+    def _check_files(self) -> None:
+        need = [GENERATOR_FILE]
+        if self.config.template_kind == "vae":
+            need += [ENCODER_FILE, DECODER_FILE]
+        if self.config.num_templates:
+            need.append(TEMPLATES_FILE)
+        missing = [f for f in need if not (self.folder / f).is_file()]
+        if missing:
+            raise ValueError(f"{self.folder}: model bundle is missing {', '.join(missing)} "
+                             f"(model.json says template kind {self.config.template_kind!r}); "
+                             f"re-export the bundle")
+
+    def _load_templates(self):
+        path = self.folder / TEMPLATES_FILE
+        if not path.is_file():
+            return None
+        rows = np.load(path, allow_pickle=False).astype(np.float32)
+        if rows.ndim != 2 or rows.shape[1] != self.config.template_dim:
+            raise ValueError(f"{path}: templates must be (N, {self.config.template_dim}), "
+                             f"got {rows.shape}")
+        return rows
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def sha256(self) -> str:
+        path = self.folder / GENERATOR_FILE
+        return _file_sha256(str(path), path.stat().st_mtime_ns)
+
+    # -- templates -------------------------------------------------------------------------
+
+    def encode_template(self, poses: np.ndarray) -> np.ndarray:
+        """Normalized model-space clips (B, 64, 2, 121) -> encoder mu (B, dim)."""
+        path = self.folder / ENCODER_FILE
+        if not path.is_file():
+            raise templates.TemplateError(f"model {self.name!r} has no template encoder "
+                                          f"({ENCODER_FILE}); --template-from needs a VAE model")
+        sess = get_session(path, self.threads)
+        mu = sess.run(["mu"], {"poses": np.ascontiguousarray(poses, dtype=np.float32)})[0]
+        return mu.reshape(len(poses), -1)
+
+    def decode_template(self, code: np.ndarray) -> np.ndarray:
+        """Template codes (B, dim) -> the VAE decoder's 64-frame clips (B, 64, 2, 121)."""
+        sess = get_session(self.folder / DECODER_FILE, self.threads)
+        return sess.run(["poses"], {"code": np.ascontiguousarray(code, dtype=np.float32)})[0]
+
+    def resolve_template(self, seed=None, template=None, template_index=None,
+                         template_mix=None, template_from=None) -> tuple:
+        """The one place template options are resolved -> (vector (dim,) or None, meta)."""
+        cfg = self.config
+        given = [x is not None for x in (template, template_index, template_mix, template_from)]
+        if sum(given) > 1 or (any(given) and seed is not None):
+            raise templates.TemplateError("give at most one of seed, template, template_index, "
+                                          "template_mix, template_from")
+        if cfg.template_kind == "none":
+            if any(given):
+                raise templates.TemplateError(f"model {self.name!r} takes no template")
+            return None, {"mode": "none"}
+        if template is not None:
+            vec = np.asarray(template, dtype=np.float32).reshape(-1)
+            if vec.shape != (cfg.template_dim,):
+                raise templates.TemplateError(f"template must have {cfg.template_dim} values, "
+                                              f"got {vec.size}")
+            meta = {"mode": "vector"}
+        elif template_index is not None:
+            vec, meta = templates.from_index(self.templates, template_index), {
+                "mode": "index", "index": int(template_index)}
+        elif template_mix is not None:
+            pairs = (templates.parse_mix(template_mix) if isinstance(template_mix, str)
+                     else list(template_mix))
+            vec = templates.mix(self.templates, pairs)
+            meta = {"mode": "mix", "mix": [[int(k), float(w)] for k, w in pairs]}
+        elif template_from is not None:
+            vec, meta = self._template_from(template_from)
+        else:
+            seed = 0 if seed is None else int(seed)
+            vec, meta = templates.sample(seed, cfg.template_dim), {"mode": "sample", "seed": seed}
+        meta["vector"] = [round(float(v), 6) for v in vec]
+        return vec, meta
+
+    def _template_from(self, source) -> tuple:
+        if isinstance(source, (str, os.PathLike)):
+            from gesturegen.writers import read_keypoints
+
+            keypoints, _ = read_keypoints(source)
+            name = os.path.basename(os.fspath(source))
+        else:
+            keypoints, name = np.asarray(source, dtype=np.float32), None
+        if keypoints.ndim != 3 or keypoints.shape[1:] != (137, 3):
+            raise ValueError(f"{name or 'example'}: keypoints must be (F, 137, 3), "
+                             f"got {keypoints.shape}")
+        if len(keypoints) < templates.CLIP_FRAMES:
+            raise templates.TemplateError(
+                f"{name or 'example'}: a template example needs at least "
+                f"{templates.CLIP_FRAMES} frames, this clip has {len(keypoints)}")
+        poses = keypoints_to_model_space(keypoints, self.config)
+        vec = templates.from_example(poses, self.encode_template)
+        meta = {"mode": "example", "example": name, "example_frames": len(keypoints)}
+        return vec, meta
+
+    # -- generation ------------------------------------------------------------------------
+
+    def _run(self, wave: np.ndarray, frames: int, vector) -> np.ndarray:
+        """One window: wave -> (frames, 2, 121) normalized poses."""
+        cfg = self.config
+        need = max(frames, cfg.window.min_frames)
+        usable = need * cfg.sample_rate // int(cfg.fps)  # reference crop: int(F * sr / fps)
+        if len(wave) < usable:  # short input: pad with silence, keep the first `frames`
+            wave = np.pad(wave, (0, usable - len(wave)))
+        feeds = {"mel": audio.mel_spectrogram(wave[:usable])[None],
+                 "num_frames": np.array([need], dtype=np.int64)}
+        if "template" in self._inputs:
+            feeds["template"] = np.asarray(vector, dtype=np.float32).reshape(1, -1)
+        poses = self._generator.run(["poses"], feeds)[0]
+        return poses[0, :frames]
+
+    def generate(self, wave: np.ndarray, vector, progress: bool = False) -> np.ndarray:
+        """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long."""
+        cfg = self.config
+        total = audio.num_frames(len(wave), cfg.sample_rate, int(cfg.fps))
+        fps, sr = int(cfg.fps), cfg.sample_rate
+        align = fps // np.gcd(sr, fps)  # frames per whole number of samples (3 at 16 kHz/15)
+        windows = plan_windows(total, int(round(cfg.window.seconds * fps)),
+                               int(round(cfg.window.overlap * fps)), align)
+        if len(windows) == 1:
+            return self._run(wave, total, vector)
+        out = np.empty((total, 2, cfg.num_landmarks), dtype=np.float32)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(windows), unit="window", file=sys.stderr, leave=False)
+        prev_end = 0
+        for start, stop in windows:
+            a = start * sr // fps
+            chunk = self._run(wave[a:], stop - start, vector)
+            crossfade_into(out, chunk, start, prev_end)
+            prev_end = stop
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        return out
+
+    def synthesize(self, audio_or_path, seed=None, template=None, template_index=None,
+                   template_mix=None, template_from=None, size=None, progress=False):
+        """Audio (path or 16 kHz mono wave) -> (keypoints (F, 137, 3) float32, meta dict)."""
+        wave, file_name = read_wave(audio_or_path)
+        vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
+                                              template_from)
+        poses = self.generate(wave, vector, progress=progress)
+        canvas = tuple(size) if size is not None else self.config.canvas
+        keypoints = model_space_to_keypoints(poses, self.config, canvas)
+        meta = {
+            "fps": float(self.config.fps),
+            "canvas": {"width": int(canvas[0]), "height": int(canvas[1])},
+            "audio": {"file": file_name, "duration": round(len(wave) / audio.SAMPLE_RATE, 4),
+                      "sample_rate": audio.SAMPLE_RATE},
+            "model": {"name": self.name, "sha256": self.sha256},
+            "template": tmeta,
+        }
+        return keypoints, meta
+
+
+def model_space_to_keypoints(poses: np.ndarray, cfg: ModelConfig, canvas=None) -> np.ndarray:
+    """(F, 2, 121) normalized -> (F, 137, 3) pixels: denormalize, to global, scale, place neck.
+
+    A canvas other than the model's scales the figure uniformly and keeps it centred."""
+    rel = skeleton.denormalize(poses, cfg.mean, cfg.std)
+    if cfg.hierarchical:
+        rel = skeleton.to_global(rel)
+    rel = rel * np.float32(cfg.scale_factor)
+    anchor = np.asarray(cfg.anchor, dtype=np.float32)
+    if canvas is not None and tuple(canvas) != tuple(cfg.canvas):
+        k = min(canvas[0] / cfg.canvas[0], canvas[1] / cfg.canvas[1])
+        centre_old = np.asarray(cfg.canvas, np.float32) / 2
+        anchor = np.asarray(canvas, np.float32) / 2 + (anchor - centre_old) * k
+        rel = rel * np.float32(k)
+    pose = skeleton.to_absolute(rel.astype(np.float32), anchor)
+    return skeleton.frames_major(pose).astype(np.float32)
+
+
+def _shoulder_width(xy: np.ndarray) -> np.ndarray:
+    """Neck-relative global (..., 2, 121) -> shoulder distance (121 indices 1 and 4)."""
+    return np.linalg.norm(xy[..., :, 1] - xy[..., :, 4], axis=-1)
+
+
+def keypoints_to_model_space(keypoints: np.ndarray, cfg: ModelConfig) -> np.ndarray:
+    """(F, 137, 3) pixels of anyone -> (F, 2, 121) normalized model space for the encoder.
+
+    The clip is rescaled so its median shoulder width matches the model's mean pose (so a clip
+    of any size and framing works). Points with c = 0 (and a part whose root is missing) are
+    set to 0, the mean, as the encoder has no notion of missing points.
+    """
+    pose = skeleton.channels_first(np.asarray(keypoints, dtype=np.float32))
+    rel, _ = skeleton.to_relative(pose)
+    conf = rel[:, 2, :] > 0
+    neck_ok = pose[:, 2, skeleton.NECK] > 0
+    conf &= neck_ok[:, None]
+    xy = rel[:, :2, :]
+    width = _shoulder_width(xy)[conf[:, 1] & conf[:, 4]]
+    mean_global = cfg.mean_2x121
+    if cfg.hierarchical:
+        mean_global = skeleton.to_global(mean_global)
+    target = float(_shoulder_width(mean_global))
+    if width.size and np.median(width) > 1e-3:
+        xy = xy * np.float32(target / np.median(width))
+    else:  # no shoulders seen: assume the clip is in the model's own output scale
+        xy = xy / np.float32(cfg.scale_factor)
+    if cfg.hierarchical:
+        xy = skeleton.to_hierarchical(xy)
+        conf[:, skeleton.FACE_121] &= conf[:, [skeleton.HEAD_ROOT]]
+        conf[:, skeleton.HAND_LEFT_121] &= conf[:, [skeleton.HAND_ROOT_LEFT]]
+        conf[:, skeleton.HAND_RIGHT_121] &= conf[:, [skeleton.HAND_ROOT_RIGHT]]
+    norm = skeleton.normalize(xy, cfg.mean, cfg.std)
+    norm[~np.repeat(conf[:, None, :], 2, axis=1)] = 0.0
+    return norm
+
+
+@lru_cache(maxsize=4)
+def _cached_model(folder: str, mtime_ns: int, threads):
+    return Model(folder, threads)
+
+
+def load_model(name_or_dir=DEFAULT_MODEL, threads: int | None = None) -> Model:
+    """A bundled model by name ('default') or a bundle folder; cached per folder and threads."""
+    folder = resolve_model_dir(name_or_dir)
+    cfg_path = folder / CONFIG_FILE
+    if not cfg_path.is_file():
+        raise ValueError(f"{folder}: not a model bundle (no {CONFIG_FILE}); make one with "
+                         f"`gesturegen export RUN -o {folder}`")
+    return _cached_model(str(folder), cfg_path.stat().st_mtime_ns, threads)

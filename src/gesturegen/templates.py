@@ -1,0 +1,93 @@
+"""Template vectors: sampled from N(0, I), a row of templates.npy, a mix of rows, or by example."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+CLIP_FRAMES = 64  # frames the template encoder takes (the training clip length)
+EXAMPLE_STEP = 32  # frames between the 64-frame windows averaged for a longer example clip
+MODES = ("sample", "index", "mix", "example", "none")
+
+
+class TemplateError(ValueError):
+    """A template option that does not fit the model (the CLI reports it as a usage error)."""
+
+
+def sample(seed: int, dim: int) -> np.ndarray:
+    """N(0, I) draw of shape (dim,) from `seed` (numpy's default_rng, stable across platforms)."""
+    if seed is None or int(seed) < 0:
+        raise TemplateError(f"seed must be a non-negative integer, got {seed}")
+    return np.random.default_rng(int(seed)).standard_normal(dim).astype(np.float32)
+
+
+def from_index(templates: np.ndarray | None, k: int) -> np.ndarray:
+    """Row k of the model's learned templates."""
+    n = 0 if templates is None else len(templates)
+    if n == 0:
+        raise TemplateError("this model has no learned templates (templates.npy); "
+                            "use --seed or --template-from")
+    if not 0 <= int(k) < n:
+        raise TemplateError(f"template index {k} is out of range: this model has {n} "
+                            f"templates, valid indices are 0..{n - 1}")
+    return np.asarray(templates[int(k)], dtype=np.float32).copy()
+
+
+def parse_mix(spec: str) -> list[tuple[int, float]]:
+    """'3:0.7,17:0.3' -> [(3, 0.7), (17, 0.3)]."""
+    pairs = []
+    for part in str(spec).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            k, w = part.split(":")
+            pairs.append((int(k), float(w)))
+        except ValueError as e:
+            raise TemplateError(f"bad template mix {spec!r}: each item is INDEX:WEIGHT, "
+                                f"e.g. 3:0.7,17:0.3") from e
+    if not pairs:
+        raise TemplateError(f"empty template mix {spec!r}: give INDEX:WEIGHT,INDEX:WEIGHT")
+    return pairs
+
+
+def mix(templates: np.ndarray | None, pairs: list[tuple[int, float]] | str) -> np.ndarray:
+    """Convex combination of rows. Weights are normalised to sum 1 ('3:1,17:1' is the average),
+    so a mix stays inside the region the generator saw; negative weights are refused."""
+    if isinstance(pairs, str):
+        pairs = parse_mix(pairs)
+    weights = np.array([w for _, w in pairs], dtype=np.float64)
+    if np.any(weights < 0) or not np.all(np.isfinite(weights)) or weights.sum() <= 0:
+        raise TemplateError(f"template mix weights must be >= 0 with a positive sum, "
+                            f"got {weights.tolist()}")
+    weights /= weights.sum()
+    rows = np.stack([from_index(templates, k).astype(np.float64) for k, _ in pairs])
+    return (weights @ rows).astype(np.float32)
+
+
+def example_windows(num_frames: int) -> list[int]:
+    """Start frames of the 64-frame windows a clip of `num_frames` is encoded with."""
+    if num_frames < CLIP_FRAMES:
+        raise TemplateError(f"a template example needs at least {CLIP_FRAMES} frames "
+                            f"({CLIP_FRAMES / 15:.2f} s at 15 fps), got {num_frames}")
+    starts = list(range(0, num_frames - CLIP_FRAMES + 1, EXAMPLE_STEP))
+    if starts[-1] != num_frames - CLIP_FRAMES:  # cover the tail too
+        starts.append(num_frames - CLIP_FRAMES)
+    return starts
+
+
+def from_example(poses: np.ndarray, encode: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Encoder mean of a normalized model-space clip (F, 2, 121), F >= 64.
+
+    A longer clip is cut into 64-frame windows every 32 frames (plus one ending at the last
+    frame) and the windows' mu are averaged: one template for the clip's overall style.
+    `encode` maps (B, 64, 2, 121) float32 to mu (B, dim).
+    """
+    poses = np.asarray(poses, dtype=np.float32)
+    if poses.ndim != 3 or poses.shape[1:] != (2, 121):
+        raise TemplateError(f"example poses must be (F, 2, 121), got {poses.shape}")
+    starts = example_windows(len(poses))
+    batch = np.stack([poses[s:s + CLIP_FRAMES] for s in starts])
+    mu = np.asarray(encode(batch), dtype=np.float64)
+    return mu.mean(axis=0).astype(np.float32)

@@ -1,0 +1,343 @@
+"""Torch -> model bundle: ONNX export (dynamo, opset 18), parity check, quantization, model.json.
+
+The generator graph takes `num_frames` as an int64 (1,) tensor: inside the graph it becomes a
+symbolic int (`.item()` under torch.export) that sizes the audio encoder's bilinear resize to
+(1, F) and the output reshape, so every length gives exactly F = floor(n * 15 / 16000)
+frames (the mel length alone gives one frame too few for lengths not a multiple of 160).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import os
+import shutil
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from gesturegen import audio
+from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
+                               TEMPLATES_FILE, ModelConfig)
+
+OPSET = 18
+PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
+QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
+PARITY_SECONDS = (4.3, 9.71, 24.0)  # s of random audio; 9.71 s is not a multiple of 160 samples
+EXPORT_FRAMES = 64  # frames of the example input the graph is traced with
+
+log = logging.getLogger("gesturegen.export")
+
+
+class GeneratorGraph(nn.Module):
+    """(mel (1, 80, T), template (1, D), num_frames int64 (1,)) -> poses (1, F, 2, 121)."""
+
+    def __init__(self, generator: nn.Module):
+        super().__init__()
+        self.generator = generator
+        self.has_template = bool(getattr(generator, "template_dim", 0))
+
+    def forward(self, mel, template, num_frames):
+        n = num_frames.reshape(-1)[0].item()
+        torch._check(n >= 1)  # tells torch.export the size is a valid length
+        return self.generator(mel, n, template if self.has_template else None)
+
+
+class GeneratorGraphNoTemplate(nn.Module):
+    """The regression generator: (mel, num_frames) -> poses."""
+
+    def __init__(self, generator: nn.Module):
+        super().__init__()
+        self.generator = generator
+
+    def forward(self, mel, num_frames):
+        n = num_frames.reshape(-1)[0].item()
+        torch._check(n >= 1)
+        return self.generator(mel, n, None)
+
+
+class EncoderGraph(nn.Module):
+    def __init__(self, vae):
+        super().__init__()
+        self.encoder = vae.encoder
+
+    def forward(self, poses):
+        return self.encoder(poses)
+
+
+def _example_mel(frames: int = EXPORT_FRAMES, seed: int = 0) -> torch.Tensor:
+    n = frames * audio.SAMPLE_RATE // audio.FPS
+    wave = np.random.default_rng(seed).standard_normal(n).astype(np.float32) * 0.1
+    return torch.from_numpy(audio.mel_spectrogram(wave))[None]
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence the exporter's and quantizer's warnings and progress lines for one call."""
+    loggers = [logging.getLogger(), logging.getLogger("torch")]
+    levels = [lg.level for lg in loggers]
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            for lg in loggers:
+                lg.setLevel(logging.ERROR)
+            yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _onnx_export(module, args, path, input_names, output_names, dynamic_shapes) -> None:
+    with _quiet():
+        torch.onnx.export(module, args, str(path), dynamo=True, opset_version=OPSET,
+                          external_data=False, input_names=input_names,
+                          output_names=output_names, dynamic_shapes=dynamic_shapes,
+                          verbose=False)
+    _strip(path)
+
+
+def _strip(path) -> None:
+    """Drop the exporter's per-node debug metadata (FX node text, stack traces): it is most
+    of a small model's file and means nothing at inference."""
+    import onnx
+
+    model = onnx.load(str(path))
+    for node in model.graph.node:
+        del node.metadata_props[:]
+        node.doc_string = ""
+    onnx.save(model, str(path))
+
+
+def export_generator(generator: nn.Module, path) -> None:
+    """Write generator.onnx with a dynamic mel length and the num_frames input."""
+    generator = generator.eval()
+    time_dim = torch.export.Dim("T", min=24)  # 24 mel frames: the audio encoder's minimum
+    mel = _example_mel()
+    nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
+    if getattr(generator, "template_dim", 0):
+        tpl = torch.zeros(1, generator.template_dim)
+        _onnx_export(GeneratorGraph(generator), (mel, tpl, nf), path,
+                     ["mel", "template", "num_frames"], ["poses"],
+                     {"mel": {2: time_dim}, "template": None, "num_frames": None})
+    else:
+        _onnx_export(GeneratorGraphNoTemplate(generator), (mel, nf), path,
+                     ["mel", "num_frames"], ["poses"], {"mel": {2: time_dim}, "num_frames": None})
+
+
+def export_vae(vae: nn.Module, folder) -> None:
+    """template_encoder.onnx (poses -> mu, logvar) and template_decoder.onnx (code -> poses)."""
+    vae = vae.eval()
+    batch = torch.export.Dim("B", min=1, max=4096)
+    poses = torch.zeros(2, EXPORT_FRAMES, 2, 121)
+    _onnx_export(EncoderGraph(vae), (poses,), Path(folder) / ENCODER_FILE, ["poses"],
+                 ["mu", "logvar"], {"poses": {0: batch}})
+    code = torch.zeros(2, vae.code_dim)
+    _onnx_export(vae.decoder, (code,), Path(folder) / DECODER_FILE, ["code"], ["poses"],
+                 {"code": {0: batch}})
+
+
+def _feeds(seconds: float, dim: int, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds * audio.SAMPLE_RATE))
+    frames = audio.num_frames(n)
+    wave = (rng.standard_normal(n) * 0.1).astype(np.float32)
+    feeds = {"mel": audio.mel_spectrogram(wave[:frames * audio.SAMPLE_RATE // audio.FPS])[None],
+             "num_frames": np.array([frames], dtype=np.int64)}
+    if dim:
+        feeds["template"] = rng.standard_normal((1, dim)).astype(np.float32)
+    return feeds
+
+
+def _session(path):
+    from gesturegen.runtime import session_options
+    import onnxruntime as ort
+
+    return ort.InferenceSession(str(path), session_options(None),
+                                providers=["CPUExecutionProvider"])
+
+
+def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> dict:
+    """Run torch and onnxruntime on random audio of each length; max abs diff per length."""
+    sess = _session(onnx_path)
+    dim = int(getattr(generator, "template_dim", 0))
+    out = {"seconds": list(seconds), "max_abs_diff": [], "frames": []}
+    for i, s in enumerate(seconds):
+        feeds = _feeds(s, dim, seed + i)
+        got = sess.run(["poses"], feeds)[0]
+        with torch.no_grad():
+            tpl = torch.from_numpy(feeds["template"]) if dim else None
+            ref = generator(torch.from_numpy(feeds["mel"]), int(feeds["num_frames"][0]), tpl)
+        ref = ref.numpy()
+        if got.shape != ref.shape or got.shape[1] != int(feeds["num_frames"][0]):
+            raise RuntimeError(f"{onnx_path}: onnxruntime gives shape {got.shape}, torch "
+                               f"{ref.shape} for {s} s of audio")
+        out["max_abs_diff"].append(float(np.abs(got - ref).max()))
+        out["frames"].append(int(got.shape[1]))
+    return out
+
+
+def pixel_difference(cfg: ModelConfig, onnx_a, onnx_b, seconds=PARITY_SECONDS, seed=0) -> dict:
+    """Mean and max keypoint distance (px at the model's canvas, 720p) between two graphs."""
+    from gesturegen.runtime import model_space_to_keypoints
+
+    sa, sb = _session(onnx_a), _session(onnx_b)
+    dim = cfg.template_dim if cfg.template_kind != "none" else 0
+    dists = []
+    for i, s in enumerate(seconds):
+        feeds = _feeds(s, dim, seed + 100 + i)
+        ka = model_space_to_keypoints(sa.run(["poses"], feeds)[0][0], cfg)
+        kb = model_space_to_keypoints(sb.run(["poses"], feeds)[0][0], cfg)
+        dists.append(np.linalg.norm(ka[..., :2] - kb[..., :2], axis=-1).ravel())
+    d = np.concatenate(dists)
+    return {"mean_px": float(d.mean()), "max_px": float(d.max()), "p99_px": float(
+        np.percentile(d, 99))}
+
+
+def _speechlike_feeds(cfg: ModelConfig, count: int = 8, seed: int = 1234):
+    """Calibration inputs: noise with a 4 Hz syllable-like envelope, 4.3 s each."""
+    rng = np.random.default_rng(seed)
+    n = audio.CLIP_SAMPLES
+    t = np.arange(n) / audio.SAMPLE_RATE
+    dim = cfg.template_dim if cfg.template_kind != "none" else 0
+    for _ in range(count):
+        env = (0.5 + 0.5 * np.sin(2 * np.pi * rng.uniform(2, 6) * t + rng.uniform(0, 6))) ** 2
+        wave = (rng.standard_normal(n) * rng.uniform(0.02, 0.3) * env).astype(np.float32)
+        frames = audio.num_frames(n)
+        feeds = {"mel": audio.mel_spectrogram(wave[:frames * audio.SAMPLE_RATE // audio.FPS])[None],
+                 "num_frames": np.array([frames], dtype=np.int64)}
+        if dim:
+            feeds["template"] = rng.standard_normal((1, dim)).astype(np.float32)
+        yield feeds
+
+
+def _to_bf16(src, dst) -> None:
+    """Store large float weights as bfloat16 (half the file) with a Cast back to float32;
+    onnxruntime folds the casts at load, so compute stays fp32."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    model = onnx.load(str(src))
+    graph = model.graph
+    casts, inits = [], []
+    for init in list(graph.initializer):
+        if init.data_type != onnx.TensorProto.FLOAT or int(np.prod(init.dims)) < 1024:
+            continue
+        bits = numpy_helper.to_array(init).astype(np.float32).view(np.uint32)
+        rounded = ((bits + 0x7FFF + ((bits >> 16) & 1)) >> 16).astype(np.uint16)  # nearest-even
+        t = helper.make_tensor(init.name + "_bf16", onnx.TensorProto.BFLOAT16, list(init.dims),
+                               rounded.tobytes(), raw=True)
+        inits.append(t)
+        casts.append(helper.make_node("Cast", [t.name], [init.name], to=onnx.TensorProto.FLOAT))
+        graph.initializer.remove(init)
+    graph.initializer.extend(inits)
+    for node in reversed(casts):
+        graph.node.insert(0, node)
+    onnx.save(model, str(dst))
+
+
+def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
+    """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on
+    speech-like noise; bf16: bfloat16 weight storage."""
+    if kind == "bf16":
+        return _to_bf16(src, dst)
+    if kind != "int8":
+        raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
+                                          quantize_static)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = _speechlike_feeds(cfg)
+
+        def get_next(self):
+            return next(self.it, None)
+
+    pre = Path(dst).with_name("generator_pre.onnx")
+    with _quiet():
+        quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+        quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
+                        per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8)
+    pre.unlink()
+
+
+def _replace_dir(tmp: Path, out: Path) -> None:
+    """Swap the finished temp folder in for `out` (an earlier bundle is replaced)."""
+    if out.exists():
+        if not (out / CONFIG_FILE).is_file() and any(out.iterdir()):
+            raise ValueError(f"{out}: exists and is not a model bundle; choose a new folder")
+        old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, templates=None,
+                 quantize: str = "none", force: bool = False, check: bool = True) -> dict:
+    """Export everything into a temp folder beside `out_dir`, check it, then rename it in.
+
+    Returns the export report (parity figures, quantization error) also stored in model.json.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; a model bundle is a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.mkdir()
+    try:
+        report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check)
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check) -> dict:
+    generator = generator.eval()
+    gen_path = tmp / GENERATOR_FILE
+    export_generator(generator, gen_path)
+    report = {"opset": OPSET, "torch": torch.__version__, "exporter": "torch.onnx dynamo"}
+    if check:
+        p = parity(generator, gen_path)
+        report["parity"] = p
+        worst = max(p["max_abs_diff"])
+        log.info("parity torch vs onnxruntime (fp32): max abs diff %.2e", worst)
+        if worst > PARITY_TOL:
+            raise RuntimeError(f"export parity check failed: onnxruntime differs from torch by "
+                               f"{worst:.2e} > {PARITY_TOL:g} (normalized poses)")
+    if vae is not None:
+        export_vae(vae, tmp)
+    if templates is not None:
+        rows = np.asarray(templates, dtype=np.float32)
+        if rows.ndim != 2:
+            raise ValueError(f"templates must be (N, D), got {rows.shape}; frame-wise "
+                             f"templates are not supported by the runtime")
+        with open(tmp / TEMPLATES_FILE, "wb") as f:
+            np.save(f, rows)
+        cfg.num_templates = len(rows)
+    cfg.quantize = quantize
+    if quantize != "none":
+        fp32 = tmp / "generator_fp32.onnx"
+        os.replace(gen_path, fp32)
+        quantize_generator(fp32, gen_path, quantize, cfg)
+        q = pixel_difference(cfg, fp32, gen_path)
+        fp32.unlink()
+        report["quantization"] = dict(q, kind=quantize)
+        log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", quantize, q["mean_px"],
+                 q["max_px"], *cfg.canvas)
+        if q["mean_px"] > QUANT_MAX_PX and not force:
+            raise ValueError(f"{quantize} export is {q['mean_px']:.2f} px off fp32 on average "
+                             f"(limit {QUANT_MAX_PX} px at {cfg.canvas[1]}p); no bundle written. "
+                             f"Use --quantize none, or --force to write it anyway")
+    cfg.export = report
+    cfg.save(tmp / CONFIG_FILE)
+    return report
