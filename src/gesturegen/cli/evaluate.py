@@ -1,0 +1,82 @@
+"""`gesturegen evaluate` (the metrics table) and `gesturegen templates` (template-space pictures)."""
+
+from __future__ import annotations
+
+import click
+
+from gesturegen.evaluate import DEFAULT_MAX_CLIPS, DEFAULT_SAMPLES, TEMPLATE_MODES
+
+SPLITS = ["train", "dev", "val", "test"]
+
+
+@click.command()
+@click.option("--model", "models", multiple=True, required=True, metavar="BUNDLE|RUN|NAME",
+              help="Model to evaluate: a bundle folder, a training run folder (exported on the "
+                   "fly, needs torch) or a bundled name. Repeat for one row per model.")
+@click.option("--data", "data_dir", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Speaker folder of an SDT-layout dataset (processed_137.csv, stats.json).")
+@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS))
+@click.option("--vae", default=None, metavar="BUNDLE|RUN|NAME",
+              help="Model whose template encoder is FTD's extractor (default: the first "
+                   "--model that has one). FTD values from different VAEs are not comparable.")
+@click.option("--samples", default=DEFAULT_SAMPLES, show_default=True, type=click.IntRange(1, 50),
+              help="Generations per clip (2 or more gives sample diversity).")
+@click.option("--max-clips", default=DEFAULT_MAX_CLIPS, show_default=True, type=click.IntRange(0),
+              help="Evenly spaced clips of the split to evaluate; 0 = all.")
+@click.option("--template-mode", default="train", show_default=True,
+              type=click.Choice(TEMPLATE_MODES),
+              help="train: a random learned template per clip (the reference's test setting); "
+                   "normal: N(0, I) draws; gt: the VAE code of the ground-truth clip.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("-o", "--output", default="results.json", show_default=True, type=click.Path(),
+              help="JSON results; a CSV of the table is written beside it.")
+@click.pass_context
+def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mode, seed, output):
+    """Score models on a speaker's clips: L2, E_lip, FTD (paper) and BC, L1div, diversity, jitter."""
+    from gesturegen.evaluate import evaluate as run_evaluation
+    from gesturegen.evaluate import format_table, write_results
+
+    quiet = (ctx.obj or {}).get("quiet", False)
+    result = run_evaluation(list(models), data_dir, split=split, vae=vae, samples=samples,
+                            max_clips=max_clips or None, seed=seed, template_mode=template_mode,
+                            progress=not quiet)
+    click.echo(format_table(result))
+    json_path, csv_path = write_results(result, output)
+    if not quiet:
+        click.echo(f"wrote {json_path} and {csv_path}", err=True)
+
+
+@click.command()
+@click.argument("model", metavar="MODEL")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None,
+              help="PNG: PCA scatter of the learned templates (and, with --data, of ground-truth "
+                   "against generated clips encoded by the VAE).")
+@click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Speaker folder whose clips are encoded for the second panel.")
+@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS))
+@click.option("--max-clips", default=DEFAULT_MAX_CLIPS, show_default=True, type=click.IntRange(0))
+@click.option("--decode", type=click.Path(dir_okay=False), default=None,
+              help="PNG contact sheet: the VAE decoder's gestures for the top PCA directions of "
+                   "the templates (+) and their opposites (-).")
+@click.option("--directions", default=3, show_default=True, type=click.IntRange(1, 8))
+@click.option("--vae", default=None, metavar="BUNDLE|RUN|NAME",
+              help="Model whose template VAE encodes and decodes (default: MODEL's own).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.pass_context
+def templates(ctx, model, plot, data_dir, split, max_clips, decode, directions, vae, seed):
+    """Pictures of a model's template space (the paper's PCA and semantic-symmetry figures)."""
+    if plot is None and decode is None:
+        raise click.UsageError("give --plot PNG, --decode PNG or both")
+    from gesturegen import plots
+
+    quiet = (ctx.obj or {}).get("quiet", False)
+    if plot is not None:
+        out = plots.template_plot(model, plot, data_dir=data_dir, split=split,
+                                  max_clips=max_clips or None, vae=vae, seed=seed)
+        if not quiet:
+            click.echo(f"wrote {out['path']}: {out['summary']}", err=True)
+    if decode is not None:
+        out = plots.decode_sheet(model, decode, directions=directions, vae=vae)
+        if not quiet:
+            click.echo(f"wrote {out['path']}: {out['summary']}", err=True)
+
