@@ -189,3 +189,14 @@ def test_l1_diversity_sample_diversity_and_jitter_by_hand():
     assert M.jitter(steady) == pytest.approx(0.0)
     steady[..., 1] = (t ** 2)[:, None]  # second difference of t^2 is 2
     assert M.jitter(steady) == pytest.approx(2.0)
+
+
+def test_linear_probe_r2_recovers_a_linear_factor_and_not_noise():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(300, 8))
+    y = np.stack([x @ rng.normal(size=8), rng.normal(size=300)], axis=1)
+    r2 = M.linear_probe_r2(x, y)
+    assert r2[0] > 0.99 and r2[1] < 0.1
+    assert M.linear_probe_r2(x, y[:, 0]).shape == (1,)
+    with pytest.raises(ValueError, match="N >="):
+        M.linear_probe_r2(x[:5], y[:5])

@@ -36,7 +36,7 @@ _TOP_DB = 80.0  # dB, dynamic range kept in the log mel (librosa's power_to_db d
 __all__ = [
     "landmarks", "l2_distance", "lip_opening", "lip_sync_error", "frechet_distance",
     "frechet_from_samples", "ftd", "onset_strength", "audio_onsets", "motion_beats",
-    "beat_consistency", "l1_diversity", "sample_diversity", "jitter",
+    "beat_consistency", "l1_diversity", "sample_diversity", "jitter", "linear_probe_r2",
 ]
 
 
@@ -294,3 +294,31 @@ def jitter(kp) -> float:
         raise ValueError(f"jitter needs at least 3 frames, got {a.shape[-3]}")
     acc = a[..., 2:, :, :] - 2 * a[..., 1:-1, :, :] + a[..., :-2, :, :]
     return float(np.linalg.norm(acc, axis=-1).mean())
+
+
+def linear_probe_r2(x, y, folds: int = 5, ridge: float = 1e-3, seed: int = 0) -> np.ndarray:
+    """Cross-validated R^2 of a linear (ridge) probe predicting each column of y (N, S) from
+    x (N, D): how much of each known factor a set of vectors (e.g. learned templates) holds.
+
+    Columns of x and y are standardised on each training fold; R^2 = 1 - SS_res / SS_tot over
+    the pooled held-out predictions of `folds` random folds (can be < 0 for a useless probe).
+    The ridge term is `ridge` x N_train on the standardised features.
+    """
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    y = y[:, None] if y.ndim == 1 else y
+    if x.ndim != 2 or len(x) != len(y) or len(x) < 2 * folds:
+        raise ValueError(f"linear_probe_r2: need x (N, D) and y (N, S) with N >= {2 * folds}, "
+                         f"got {x.shape} and {y.shape}")
+    order = np.random.default_rng(seed).permutation(len(x))
+    pred = np.zeros_like(y)
+    for test in np.array_split(order, folds):
+        train = np.setdiff1d(order, test)
+        mx, sx = x[train].mean(0), x[train].std(0) + 1e-12
+        my = y[train].mean(0)
+        a = (x[train] - mx) / sx
+        gram = a.T @ a + ridge * len(train) * np.eye(x.shape[1])
+        w = np.linalg.solve(gram, a.T @ (y[train] - my))
+        pred[test] = ((x[test] - mx) / sx) @ w + my
+    ss_res = ((y - pred) ** 2).sum(0)
+    ss_tot = ((y - y.mean(0)) ** 2).sum(0)
+    return np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), 0.0)
