@@ -287,3 +287,13 @@ def test_cli_modules_never_import_torch():
             "gesturegen.evaluate, gesturegen.plots, gesturegen.metrics; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_line_plot_draws_named_curves(tmp_path):
+    x = np.arange(50)
+    out = plots.line_plot({"plain": (x, 1 / (x + 1)), "templates": (x, 0.5 / (x + 1))},
+                          tmp_path / "c.png", title="loss", log_y=True)
+    img = cv2.imread(str(out))
+    assert img.shape == (520, 900, 3) and (img != 255).any(axis=2).mean() > 0.01
+    with pytest.raises(ValueError, match="no series"):
+        plots.line_plot({"one point": ([0], [1])}, tmp_path / "d.png")

@@ -203,3 +203,50 @@ def _label_rows(sheet: np.ndarray, n_rows: int) -> np.ndarray:
         if r:
             cv2.line(sheet, (0, y), (sheet.shape[1], y), (200, 200, 200), 1)
     return np.concatenate([labels, sheet], axis=1)
+
+
+CURVE_COLORS = [(200, 120, 30), (0, 130, 255), (60, 160, 40), (40, 40, 200), (150, 60, 150),
+                (120, 120, 120)]  # BGR, one per series
+
+
+def line_plot(series: dict, out_png, title: str = "", xlabel: str = "", ylabel: str = "",
+              size=(900, 520), log_y: bool = False) -> Path:
+    """PNG of named curves {name: (x, y)} on shared axes (OpenCV; e.g. training-loss curves)."""
+    w, h = size
+    left, right, top, bottom = 80, 20, 50, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    data = {k: (np.asarray(x, np.float64), np.asarray(y, np.float64)) for k, (x, y) in series.items()}
+    data = {k: (x, np.log10(np.maximum(y, 1e-12)) if log_y else y) for k, (x, y) in data.items()
+            if len(x) > 1}
+    if not data:
+        raise ValueError(f"{out_png}: no series with at least 2 points to plot")
+    xs = np.concatenate([x for x, _ in data.values()])
+    ys = np.concatenate([y for _, y in data.values()])
+    (x0, x1), (y0, y1) = (xs.min(), xs.max()), (ys.min(), ys.max())
+    y0, y1 = y0 - 0.03 * (y1 - y0 + 1e-12), y1 + 0.03 * (y1 - y0 + 1e-12)
+    px = lambda x, y: np.stack([left + (x - x0) / (x1 - x0 + 1e-12) * (w - left - right),  # noqa: E731
+                                top + (y1 - y) / (y1 - y0) * (h - top - bottom)], 1)
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (120, 120, 120), 1)
+    for frac in np.linspace(0, 1, 5):  # y ticks
+        yv = y0 + frac * (y1 - y0)
+        yy = int(px(np.array([x0]), np.array([yv]))[0, 1])
+        cv2.line(img, (left, yy), (w - right, yy), (230, 230, 230), 1)
+        label = f"{10 ** yv:.3g}" if log_y else f"{yv:.3g}"
+        cv2.putText(img, label, (8, yy + 4), FONT, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
+    for frac in np.linspace(0, 1, 5):  # x ticks
+        xv = x0 + frac * (x1 - x0)
+        xx = int(px(np.array([xv]), np.array([y0]))[0, 0])
+        cv2.putText(img, f"{xv:.0f}", (xx - 12, h - bottom + 18), FONT, 0.4, (60, 60, 60), 1,
+                    cv2.LINE_AA)
+    for i, (name, (x, y)) in enumerate(data.items()):
+        color = CURVE_COLORS[i % len(CURVE_COLORS)]
+        pts = np.round(px(x, y)).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], False, color, 2, cv2.LINE_AA)
+        cv2.line(img, (w - right - 250, top + 20 + 22 * i), (w - right - 220, top + 20 + 22 * i),
+                 color, 3, cv2.LINE_AA)
+        cv2.putText(img, name, (w - right - 212, top + 25 + 22 * i), FONT, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+    cv2.putText(img, title, (left, 30), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 30, h - 12), FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (left, top - 6), FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
+    return _write_png(out_png, img)
