@@ -86,26 +86,3 @@ def test_fixture_writes_the_sdt_layout(tmp_path):
     with open(os.path.join(folder, "stats.json")) as f:
         assert len(json.load(f)["hierarchical"]["std"]) == 242
 
-
-def _fallback_read_split(speaker_dir, split):  # TEMPORARY until gesturegen.data.sdt lands
-    with open(os.path.join(speaker_dir, "processed_137.csv")) as f:
-        rows = [r for r in csv.DictReader(f) if r["dataset"] == {"val": "dev"}.get(split, split)]
-    for r in rows:
-        with np.load(os.path.join(speaker_dir, r["pose_fn"])) as z:
-            yield z["pose"], z["audio"], r["pose_fn"]
-
-
-def _fallback_stats(speaker_dir):
-    with open(os.path.join(speaker_dir, "stats.json")) as f:
-        return json.load(f)
-
-
-@pytest.fixture(autouse=True)
-def _data_reader(monkeypatch):
-    try:
-        import gesturegen.data.sdt  # noqa: F401
-        import gesturegen.data.stats  # noqa: F401
-    except ImportError:
-        import gesturegen.train.data as tdata
-        monkeypatch.setattr(tdata, "_read_split", _fallback_read_split)
-        monkeypatch.setattr(tdata, "load_speaker_stats", _fallback_stats)

@@ -54,13 +54,13 @@ def pose_targets(pose: np.ndarray, mean, std, hierarchical: bool) -> np.ndarray:
 
 
 def _read_split(speaker_dir: str, split: str):
-    """Yield (pose, audio, pose_fn) of every clip of a split with the data package's reader."""
-    from gesturegen.data.sdt import SDTDataset
+    """Yield (pose, audio, pose_fn) of every usable clip of a split (the data package's reader;
+    clips with undetected keypoints are left out there)."""
+    from gesturegen.data.sdt import load_split
 
-    ds = SDTDataset(speaker_dir, split)
-    for i in range(len(ds)):
-        item = ds[i]
-        yield item["pose"], item["audio"], str(item.get("pose_fn", i))
+    clips = load_split(speaker_dir, split)
+    for pose, wave, name in zip(clips["pose"], clips["audio"], clips["pose_fn"]):
+        yield pose, wave, name
 
 
 @dataclass

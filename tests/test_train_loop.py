@@ -1,0 +1,113 @@
+"""Training recipes end to end on a tiny speaker: run folder, checkpoints, exact resume, CLI."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from click.testing import CliRunner  # noqa: E402
+
+import gesturegen.cli  # noqa: E402
+from gesturegen.train import load_run  # noqa: E402
+from gesturegen.train.loop import train  # noqa: E402
+from gesturegen.train.runs import read_metrics  # noqa: E402
+from gesturegen.train.setup import TrainOptions  # noqa: E402
+from test_train_fixtures import tiny_speaker  # noqa: E402,F401
+
+TINY = ["--preset", "tiny", "--batch-size", "4", "--quiet"]
+
+
+def cli(*args):
+    return CliRunner().invoke(gesturegen.cli.main, [str(a) for a in args])
+
+
+def opts(data, out, **kw):
+    base = dict(data=data, out=str(out), preset="tiny", batch_size=4, quiet=True, steps=6)
+    return TrainOptions(**{**base, **kw})
+
+
+@pytest.mark.parametrize("recipe", ["regression", "sdt-bp", "frame-bp", "vae"])
+def test_recipe_writes_a_complete_run(tiny_speaker, tmp_path, recipe):
+    run = tmp_path / "run"
+    r = cli("train", "--recipe", recipe, "--data", tiny_speaker, "-o", run, "--steps", 3, *TINY)
+    assert r.exit_code == 0, r.output
+    config = json.loads((run / "config.json").read_text())
+    assert config["recipe"] == recipe and config["preset"] == "tiny"
+    assert config["hierarchical"] is True and config["data"]["num_train"] == 12
+    assert len(config["stats"]["hierarchical"]["mean"]) == 242
+    state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    assert state["step"] == 3 and "optimizers" in state and "rng" in state
+    assert (run / "checkpoints" / "step_0000003.pt").is_file()
+    steps = [m for m in read_metrics(run) if "loss" in m]
+    assert [m["step"] for m in steps] == [1, 2, 3]
+    assert any("val_l1" in m for m in read_metrics(run))
+    cfg, model, extras = load_run(run)
+    assert not model.training and cfg["num_parameters"] == sum(
+        p.numel() for p in model.parameters())
+    if recipe == "regression":
+        assert extras["templates"] is None and not (run / "templates.npy").exists()
+    else:
+        templates = np.load(run / "templates.npy")
+        assert templates.shape[:2] == (12, 32)
+        np.testing.assert_array_equal(templates, extras["templates"])
+    if recipe == "vae":
+        assert extras["vae"] is model
+
+
+def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path):
+    train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2))
+    train(opts(tiny_speaker, tmp_path / "gen", recipe="sdt-vae", vae=str(tmp_path / "vae")))
+    _, _, vae_extras = load_run(tmp_path / "vae")
+    cfg, _, extras = load_run(tmp_path / "gen")
+    np.testing.assert_array_equal(extras["templates"], vae_extras["templates"])
+    assert cfg["template"]["kind"] == "vae" and extras["vae"] is not None
+    for a, b in zip(extras["vae"].state_dict().values(), vae_extras["vae"].state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def _weights(run):
+    state = torch.load(os.path.join(run, "checkpoints", "last.pt"), weights_only=True)
+    return state
+
+
+@pytest.mark.parametrize("recipe", ["sdt-bp", "vae"])
+def test_interrupted_and_resumed_equals_uninterrupted(tiny_speaker, tmp_path, recipe):
+    # 12 clips / batch 4 = 3 steps an epoch: 7 steps cross two epoch boundaries, the stop at 4
+    # falls mid-epoch; the LR schedule is on (decay at 90% of the steps)
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    train(opts(tiny_speaker, whole, recipe=recipe, steps=7, seed=3))
+    train(opts(tiny_speaker, part, recipe=recipe, steps=7, seed=3, stop_after=4))
+    assert _weights(part)["step"] == 4
+    train(TrainOptions(resume=str(part), quiet=True))
+    a, b = _weights(whole), _weights(part)
+    assert b["step"] == 7
+    for key in a["model"]:
+        assert torch.allclose(a["model"][key].float(), b["model"][key].float(), atol=1e-6), key
+    if recipe == "sdt-bp":
+        assert torch.allclose(a["templates"], b["templates"], atol=1e-6)
+    la = [m["loss"] for m in read_metrics(whole) if "loss" in m]
+    lb = [m["loss"] for m in read_metrics(part) if "loss" in m]
+    assert len(lb) == 7 and np.allclose(la, lb, atol=1e-6)
+
+
+def test_loss_goes_down_and_templates_move(tiny_speaker, tmp_path):
+    summary = train(opts(tiny_speaker, tmp_path / "r", recipe="sdt-bp", steps=30, lr=1e-3))
+    losses = [m["l1"] for m in read_metrics(tmp_path / "r") if "l1" in m]
+    assert np.mean(losses[-5:]) < np.mean(losses[:5])
+    assert summary["step"] == 30
+    templates = np.load(tmp_path / "r" / "templates.npy")
+    assert np.abs(templates).max() > 0 and np.all(np.isfinite(templates))
+
+
+def test_global_pose_norm_and_bf16_options(tiny_speaker, tmp_path):
+    run = tmp_path / "g"
+    r = cli("train", "--recipe", "regression", "--data", tiny_speaker, "-o", run, "--steps", 2,
+            "--global-pose", "--norm", "BN", "--precision", "bf16", "--template-dim", 8, *TINY)
+    assert r.exit_code == 0, r.output
+    cfg, model, _ = load_run(run)
+    assert cfg["hierarchical"] is False and cfg["norm"] == "BN"
+    assert cfg["options"]["precision"] == "bf16"
+    assert any(isinstance(m, torch.nn.BatchNorm1d) for m in model.modules())
