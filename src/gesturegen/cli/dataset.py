@@ -1,0 +1,102 @@
+"""`gesturegen dataset synth|stats|import|show`: make, describe, import and look at training data."""
+
+from __future__ import annotations
+
+import time
+
+import click
+
+
+def _quiet(ctx) -> bool:
+    return bool((ctx.find_root().obj or {}).get("quiet"))
+
+
+def _say(ctx, message: str) -> None:
+    if not _quiet(ctx):
+        click.echo(message, err=True)
+
+
+@click.group()
+def dataset():
+    """Training data in the SDT layout (processed_137.csv + 64-frame clip NPZs)."""
+
+
+@dataset.command()
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Dataset root; the speaker folder is made inside it.")
+@click.option("--clips", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Number of 64-frame clips (4.27 s each).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same bytes.")
+@click.option("--speaker", default="synth", show_default=True, help="Speaker folder name.")
+@click.option("--audio", default="babble", show_default=True,
+              help="babble (numpy formant speech), espeak (espeak-ng), or a folder of speech "
+                   "files to cut into clips.")
+@click.option("--languages", default="en,cmn", show_default=True,
+              help="espeak languages, comma separated: en, cmn (Mandarin pinyin).")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
+              help="Worker processes (default: all cores). Output does not depend on it.")
+@click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
+@click.pass_context
+def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite):
+    """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
+    from gesturegen.data.generate import make_synthetic
+
+    langs = tuple(x.strip() for x in languages.split(",") if x.strip())
+    t0 = time.perf_counter()
+    summary = make_synthetic(out_dir, clips, seed=seed, speaker=speaker, audio=audio,
+                             languages=langs, jobs=jobs, overwrite=overwrite,
+                             progress=not _quiet(ctx))
+    split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
+    _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']} "
+              f"in {time.perf_counter() - t0:.1f} s")
+
+
+@dataset.command()
+@click.argument("speaker_dir", type=click.Path())
+@click.pass_context
+def stats(ctx, speaker_dir):
+    """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json."""
+    from gesturegen.data.stats import compute_stats, write_stats
+
+    result = compute_stats(speaker_dir)
+    path = write_stats(speaker_dir, result)
+    _say(ctx, f"{path}: {result['num_clips']} training clips, shoulder width "
+              f"{result['shoulder_width']:.1f} px, scale factor {result['scale_factor']:.4f}")
+
+
+@dataset.command(name="import")
+@click.option("--keypoints", required=True, type=click.Path(),
+              help="OpenPose output folder (one *_keypoints.json per frame).")
+@click.option("--audio", "audio_path", required=True, type=click.Path(),
+              help="The recording's audio: a sound file or the video itself.")
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Dataset root; the speaker folder is made inside it.")
+@click.option("--speaker", required=True, help="Speaker folder name.")
+@click.option("--fps", type=click.FloatRange(min=1.0, max=240.0), default=None,
+              help="Frame rate of the keypoints (default: the video's, else inferred).")
+@click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
+@click.pass_context
+def import_(ctx, keypoints, audio_path, out_dir, speaker, fps, overwrite):
+    """Build a dataset from an OpenPose recording plus its audio."""
+    from gesturegen.data.openpose_import import import_recording
+
+    summary = import_recording(keypoints, audio_path, out_dir, speaker, fps=fps,
+                               overwrite=overwrite)
+    split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
+    _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']}; "
+              f"dropped {summary['dropped_frames']} of {summary['frames']} frames as outliers")
+
+
+@dataset.command()
+@click.argument("speaker_dir", type=click.Path())
+@click.option("--clip", "clip", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Row of processed_137.csv (0-based).")
+@click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="MP4 to write.")
+@click.pass_context
+def show(ctx, speaker_dir, clip, out_path):
+    """Render one clip of a dataset with its audio as an MP4."""
+    from gesturegen.data.sdt import render_clip
+
+    info = render_clip(speaker_dir, clip, out_path)
+    _say(ctx, f"wrote {out_path} ({info['pose_fn']}, split {info['dataset']})")

@@ -1,0 +1,1 @@
+"""Training data: the SDT dataset format, a synthetic speaker, statistics, OpenPose import."""

@@ -1,0 +1,173 @@
+"""Write a synthetic speaker in the SDT layout: clips, processed_137.csv, styles.csv, stats.json."""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.data import sdt
+from gesturegen.data.babble import babble
+from gesturegen.data.synthetic import STYLE_COLUMNS, sample_style, simulate_clip
+
+CLIPS_PER_TASK = 8  # clips a worker makes per task; also clips per espeak voice session
+SPLIT_OF_DIGIT = ["train"] * 8 + ["dev", "test"]  # clip k goes to SPLIT_OF_DIGIT[k % 10]
+AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif")
+STYLES_NAME = "styles.csv"
+INFO_NAME = "dataset.json"
+MIN_SPEECH = 0.3  # a clip cut from a user's file needs speech in this share of its frames
+
+
+def _clip_seeds(seed: int, k: int):
+    """Independent (style, audio, motion) generators of clip k: the same whatever the jobs."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence([seed, k]).spawn(3)]
+
+
+def _espeak_waves(seed: int, task: int, n: int, languages) -> list[np.ndarray]:
+    from gesturegen.data.espeak import espeak_stream
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, task, 1]))
+    stream = espeak_stream(n * CLIP_SAMPLES, rng, languages)
+    return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)]
+
+
+def _make_task(job: dict) -> list[dict]:
+    """Make and write the clips of one task; returns their CSV and style rows."""
+    ks, seed, out = job["clips"], job["seed"], Path(job["speaker_dir"])
+    if job["audio"] == "espeak":
+        waves = _espeak_waves(seed, job["task"], len(ks), job["languages"])
+    elif job["audio"] == "folder":
+        waves = job["waves"]
+    else:
+        waves = [None] * len(ks)
+    rows = []
+    for k, wave in zip(ks, waves):
+        r_style, r_audio, r_motion = _clip_seeds(seed, k)
+        style = sample_style(r_style)
+        if wave is None:
+            wave = babble(CLIP_SAMPLES, r_audio)
+        pose = simulate_clip(wave, style, r_motion)["pose"]
+        name = f"{job['speaker']}-{k:06d}"
+        pose_fn = f"clips/{name}.npz"
+        sdt.write_clip(out / pose_fn, pose, wave)
+        rows.append({
+            "dataset": SPLIT_OF_DIGIT[k % 10], "start": 0, "end": CLIP_FRAMES,
+            "interval_id": name, "pose_fn": pose_fn, "audio_fn": pose_fn, "video_fn": "",
+            "speaker": job["speaker"], "index": k,
+            **{c: f"{style[c]:.6g}" for c in STYLE_COLUMNS},
+        })
+    return rows
+
+
+def folder_waves(folder, clips: int) -> list[np.ndarray]:
+    """Cut the speech files of a folder (sorted by name) into consecutive 64-frame clips."""
+    from gesturegen.audio import load_audio
+    from gesturegen.data.features import analyse
+
+    folder = Path(folder)
+    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_EXTENSIONS)
+    if not files:
+        raise ValueError(f"{folder}: no audio files ({', '.join(AUDIO_EXTENSIONS)}) in the folder")
+    waves = []
+    for path in files:
+        wave = load_audio(path)
+        for start in range(0, wave.size - CLIP_SAMPLES + 1, CLIP_SAMPLES):
+            piece = wave[start:start + CLIP_SAMPLES]
+            if (analyse(piece, CLIP_FRAMES)["loudness"] > 0.2).mean() >= MIN_SPEECH:
+                waves.append(piece)
+            if len(waves) == clips:
+                return waves
+    if not waves:
+        raise ValueError(f"{folder}: no file holds a 4.3 s stretch of speech to cut a clip from")
+    return waves
+
+
+def _check_target(speaker_dir: Path, overwrite: bool) -> None:
+    if speaker_dir.exists() and any(speaker_dir.iterdir()) and not overwrite:
+        raise ValueError(f"{speaker_dir}: already holds files; choose another -o or --speaker, "
+                         f"or pass --overwrite")
+
+
+def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
+                   audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
+                   overwrite: bool = False, progress: bool = False) -> dict:
+    """Generate `clips` synthetic clips into `<out_dir>/<speaker>/`; returns a summary dict.
+
+    audio: 'babble' (numpy formant speech), 'espeak' (espeak-ng, `languages` of 'en'/'cmn'),
+    or a folder of the user's speech files cut into clips. Clip k depends only on (seed, k)
+    (and, for espeak, on its task of CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
+    """
+    if clips < 1:
+        raise ValueError(f"--clips must be at least 1, got {clips}")
+    if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
+        raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
+    speaker_dir = Path(out_dir) / speaker
+    languages = tuple(languages)
+    waves = None
+    if audio == "espeak":
+        from gesturegen.data.espeak import LANGUAGES, available
+
+        bad = [lang for lang in languages if lang not in LANGUAGES]
+        if bad or not languages:
+            raise ValueError(f"unknown espeak language(s) {bad}: use {', '.join(LANGUAGES)}")
+        if not available():
+            raise ValueError("espeak-ng is not installed (apt install espeak-ng); "
+                             "use --audio babble or --audio FOLDER instead")
+    elif audio != "babble":
+        if not Path(audio).is_dir():
+            raise ValueError(f"--audio {audio}: not babble, espeak or an existing folder")
+        waves = folder_waves(audio, clips)
+        clips = len(waves)
+    _check_target(speaker_dir, overwrite)
+    tasks = []
+    for t, start in enumerate(range(0, clips, CLIPS_PER_TASK)):
+        ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
+        tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
+                      "speaker_dir": str(speaker_dir), "languages": languages,
+                      "audio": "folder" if waves is not None else audio,
+                      "waves": [waves[k] for k in ks] if waves is not None else None})
+    rows = _run(tasks, jobs, progress)
+    return _finish(speaker_dir, rows, {"generator": "gesturegen synthetic speaker", "seed": seed,
+                                       "clips": clips, "audio": audio if waves is None else
+                                       "folder", "languages": list(languages)})
+
+
+def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
+    from tqdm import tqdm
+
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
+    bar = tqdm(total=sum(len(t["clips"]) for t in tasks), unit="clip", disable=not progress,
+               desc="synthesizing")
+    rows = []
+    if jobs == 1:
+        for task in tasks:
+            rows += _make_task(task)
+            bar.update(len(task["clips"]))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for task, result in zip(tasks, pool.map(_make_task, tasks)):
+                rows += result
+                bar.update(len(task["clips"]))
+    bar.close()
+    return rows
+
+
+def _finish(speaker_dir: Path, rows: list[dict], info: dict) -> dict:
+    from gesturegen.data.stats import write_stats
+
+    sdt.write_rows(speaker_dir, rows)
+    sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,
+                   STYLES_NAME)
+    from gesturegen.writers import atomic_path
+
+    with atomic_path(speaker_dir / INFO_NAME) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        json.dump(info, f, indent=1)
+        f.write("\n")
+    stats_path = write_stats(speaker_dir)
+    counts = {s: sum(r["dataset"] == s for r in rows) for s in sdt.SPLITS}
+    return {"speaker_dir": str(speaker_dir), "clips": len(rows), "splits": counts,
+            "stats": stats_path}
