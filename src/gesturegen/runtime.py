@@ -258,7 +258,7 @@ class Model:
             raise ValueError(f"{name or 'example'}: keypoints must be (F, 137, 3), "
                              f"got {keypoints.shape}")
         if len(keypoints) < templates.CLIP_FRAMES:
-            raise templates.TemplateError(
+            raise ValueError(
                 f"{name or 'example'}: a template example needs at least "
                 f"{templates.CLIP_FRAMES} frames, this clip has {len(keypoints)}")
         poses = keypoints_to_model_space(keypoints, self.config)

@@ -68,8 +68,8 @@ def mix(templates: np.ndarray | None, pairs: list[tuple[int, float]] | str) -> n
 
 def example_windows(num_frames: int) -> list[int]:
     """Start frames of the 64-frame windows a clip of `num_frames` is encoded with."""
-    if num_frames < CLIP_FRAMES:
-        raise TemplateError(f"a template example needs at least {CLIP_FRAMES} frames "
+    if num_frames < CLIP_FRAMES:  # a bad input file, not a bad option: plain ValueError
+        raise ValueError(f"a template example needs at least {CLIP_FRAMES} frames "
                             f"({CLIP_FRAMES / 15:.2f} s at 15 fps), got {num_frames}")
     starts = list(range(0, num_frames - CLIP_FRAMES + 1, EXAMPLE_STEP))
     if starts[-1] != num_frames - CLIP_FRAMES:  # cover the tail too

@@ -1,0 +1,97 @@
+"""Long audio: window plan, linear cross-fade, and no visible seam at window joins."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gesturegen import runtime
+from gesturegen.runtime import crossfade_into, load_model, plan_windows
+
+TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
+
+
+@pytest.mark.parametrize("total", [1, 64, 300, 301, 570, 571, 1000, 5399, 54000])
+def test_plan_covers_everything_with_overlap(total):
+    win, ov, align = 300, 30, 3
+    plan = plan_windows(total, win, ov, align)
+    assert plan[0][0] == 0 and plan[-1][1] == total
+    for (s0, e0), (s1, e1) in zip(plan, plan[1:]):
+        assert s1 % align == 0 and e0 - s1 >= ov and s1 > s0 and e1 > e0
+    if total > win:
+        assert all(e - s >= win for s, e in plan)  # no short stub at the end
+        assert plan[-1][1] - plan[-1][0] < win + align
+
+
+def test_crossfade_is_linear_and_exact_outside_overlap():
+    out = np.zeros((20, 2, 121), np.float32)
+    crossfade_into(out, np.ones((12, 2, 121), np.float32), 0, 0)
+    crossfade_into(out, np.full((12, 2, 121), 3.0, np.float32), 8, 12)
+    assert np.all(out[:8] == 1) and np.all(out[12:] == 3)
+    ramp = out[8:12, 0, 0]
+    assert np.all(np.diff(ramp) > 0) and 1 < ramp[0] < ramp[-1] < 3
+    assert np.allclose(np.diff(ramp), np.diff(ramp)[0])
+
+
+def _short_window_bundle(tmp_path, seconds, overlap):
+    bundle = tmp_path / "short"
+    shutil.copytree(TINY, bundle)
+    cfg = json.loads((bundle / "model.json").read_text())
+    cfg["window"].update(seconds=seconds, overlap=overlap)
+    (bundle / "model.json").write_text(json.dumps(cfg))
+    return load_model(bundle)
+
+
+def _gliding_tone(seconds, seed=0):
+    """A slowly gliding tone whose loudness steps every 3 s: smooth within a window, so a
+    seam at a join would stand out (noise makes the tiny random model jitter everywhere)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * 16000)
+    t = np.arange(n) / 16000
+    freq = 300 + 200 * np.sin(2 * np.pi * 0.05 * t)
+    amp = np.repeat(rng.uniform(0.05, 0.5, int(seconds / 3) + 1), 48000)[:n]
+    amp = np.convolve(amp, np.ones(8000) / 8000, "same")
+    tone = amp * np.sin(2 * np.pi * np.cumsum(freq) / 16000)
+    return (tone + 0.01 * rng.standard_normal(n)).astype(np.float32)
+
+
+def _join_and_inside_speeds(model, wave):
+    kp, _ = model.synthesize(wave, seed=3)
+    assert len(kp) == len(wave) * 15 // 16000
+    plan = plan_windows(len(kp), 120, 30, 3)
+    assert len(plan) >= 6
+    speed = np.linalg.norm(np.diff(kp[:, :, :2], axis=0), axis=-1).mean(axis=1)  # px/frame
+    joins = set()
+    for (s0, e0), (s1, e1) in zip(plan, plan[1:]):
+        joins.update(range(s1 - 1, e0))  # every step inside and at the edges of the cross-fade
+    inside = [i for i in range(len(speed)) if i not in joins]
+    return speed[sorted(joins)].max(), np.percentile(speed[inside], 99)
+
+
+def test_window_joins_have_no_seam(tmp_path, monkeypatch):
+    model = _short_window_bundle(tmp_path, seconds=8.0, overlap=2.0)
+    wave = _gliding_tone(60.0)
+    worst_join, p99_inside = _join_and_inside_speeds(model, wave)
+    assert worst_join <= p99_inside, (worst_join, p99_inside)
+
+    # Control: cutting halfway through the overlap instead of fading does show a seam here,
+    # so the check above can fail.
+    def hard_cut(out, chunk, start, prev_end):
+        half = max(0, prev_end - start) // 2
+        out[start + half:start + len(chunk)] = chunk[half:]
+
+    monkeypatch.setattr(runtime, "crossfade_into", hard_cut)
+    worst_cut, _ = _join_and_inside_speeds(model, wave)
+    assert worst_cut > p99_inside
+
+
+def test_audio_shorter_than_a_window_is_one_pass(tmp_path):
+    """Below one window the window length does not matter: one pass, identical output."""
+    model = _short_window_bundle(tmp_path, seconds=8.0, overlap=2.0)
+    wave = _gliding_tone(7.5)
+    kp_one, _ = model.synthesize(wave, seed=1)
+    long_model = load_model(TINY)
+    kp_ref, _ = long_model.synthesize(wave, seed=1)
+    assert np.array_equal(kp_one, kp_ref)  # shorter than a window: one pass either way
