@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Regenerate every table of docs/results.md: synthetic speaker, 8 short CPU runs, evaluation.
+#   docs/run_studies.sh [DATA_DIR] [WORK_DIR]   (env: PRESET, STEPS, CLIPS, MAX_CLIPS, SAMPLES)
+# Runs sequentially; with nohup it survives the terminal:
+#   nohup docs/run_studies.sh > studies.log 2>&1 &
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${1:-scratch/studies/data/synth}
+WORK=${2:-scratch/studies}
+PRESET=${PRESET:-tiny}
+STEPS=${STEPS:-400}  # short CPU runs: 400 steps x batch 16 = 10 epochs of 640 clips
+CLIPS=${CLIPS:-800}
+
+if [ ! -f "$DATA/processed_137.csv" ]; then
+  # The synthetic speaker of the data issue: babble audio, procedural gestures, hidden styles.
+  gesturegen dataset synth -o "$(dirname "$DATA")" --speaker "$(basename "$DATA")" \
+    --clips "$CLIPS" --seed 0
+fi
+python docs/studies.py train export evaluate probe curves --data "$DATA" --work "$WORK" \
+  --preset "$PRESET" --steps "$STEPS" --batch-size 16 --lr 5e-4 --max-clips "${MAX_CLIPS:-120}" --samples "${SAMPLES:-2}"
