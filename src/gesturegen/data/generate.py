@@ -86,7 +86,8 @@ def folder_waves(folder, clips: int) -> list[np.ndarray]:
     return waves
 
 
-def _check_target(speaker_dir: Path, overwrite: bool) -> None:
+def check_target(speaker_dir: Path, overwrite: bool) -> None:
+    """Refuse to write into a speaker folder that already holds files, unless overwriting."""
     if speaker_dir.exists() and any(speaker_dir.iterdir()) and not overwrite:
         raise ValueError(f"{speaker_dir}: already holds files; choose another -o or --speaker, "
                          f"or pass --overwrite")
@@ -122,7 +123,7 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
             raise ValueError(f"--audio {audio}: not babble, espeak or an existing folder")
         waves = folder_waves(audio, clips)
         clips = len(waves)
-    _check_target(speaker_dir, overwrite)
+    check_target(speaker_dir, overwrite)
     tasks = []
     for t, start in enumerate(range(0, clips, CLIPS_PER_TASK)):
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
@@ -131,7 +132,7 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                       "audio": "folder" if waves is not None else audio,
                       "waves": [waves[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
-    return _finish(speaker_dir, rows, {"generator": "gesturegen synthetic speaker", "seed": seed,
+    return finish_dataset(speaker_dir, rows, {"generator": "gesturegen synthetic speaker", "seed": seed,
                                        "clips": clips, "audio": audio if waves is None else
                                        "folder", "languages": list(languages)})
 
@@ -156,13 +157,15 @@ def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
     return rows
 
 
-def _finish(speaker_dir: Path, rows: list[dict], info: dict) -> dict:
+def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool = True) -> dict:
+    """Write processed_137.csv (+ styles.csv), dataset.json and stats.json; a summary."""
     from gesturegen.data.stats import write_stats
+    from gesturegen.writers import atomic_path
 
     sdt.write_rows(speaker_dir, rows)
-    sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,
-                   STYLES_NAME)
-    from gesturegen.writers import atomic_path
+    if styles:
+        sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,
+                       STYLES_NAME)
 
     with atomic_path(speaker_dir / INFO_NAME) as tmp, open(tmp, "w", encoding="utf-8") as f:
         json.dump(info, f, indent=1)

@@ -135,8 +135,8 @@ def hand(wrist, fore, pronation, wrist_flex, curl) -> np.ndarray:
             out[:, 6 + 4 * f + j] = p
     p = wrist + THUMB_CMC[0] * along + THUMB_CMC[1] * side + THUMB_CMC[2] * palm
     out[:, 1] = p
-    t0 = _unit(0.55 * along + 0.75 * side + 0.35 * palm)
-    th = np.radians(10.0) + c[:, 0] * np.radians(35.0)
+    t0 = _unit(0.6 * along + 0.8 * side)  # in the palm plane, so each segment stays unit
+    th = np.radians(20.0) + c[:, 0] * np.radians(30.0)
     for j in range(3):
         d = np.cos(th * (j + 1))[:, None] * t0 + np.sin(th * (j + 1))[:, None] * palm
         p = p + THUMB[j] * d

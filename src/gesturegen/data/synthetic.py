@@ -31,7 +31,7 @@ STYLE_RANGES = [
 ]
 STYLE_COLUMNS = [name for name, _, _ in STYLE_RANGES]
 # Beat gesture: joint-angle change at the apex (degrees): abduction, flexion, rotation, elbow.
-BEAT_DELTA = np.radians([3.0, 11.0, -11.0, 18.0])
+BEAT_DELTA = np.radians([3.0, 12.0, -11.0, 14.0])
 BEAT_PREP = 5.0  # frames of preparation before the stroke
 BEAT_RETRACT = 9.0  # frames of retraction after it
 JITTER_PX = (0.5, 0.8)  # detector noise, px: body and face, hands
@@ -93,7 +93,7 @@ def _arm_angles(feats, style, rng, n) -> tuple[np.ndarray, np.ndarray]:
     """(2, F, 4) joint angles of (left, right) arms and (2, F) beat activation."""
     t = np.arange(n, dtype=np.float64)
     h, s = style["rest_height"], style["arm_spread"]
-    rest = np.radians([8.0 + 20.0 * s, 4.0 + 14.0 * h, 50.0 - 30.0 * s, 60.0 + 28.0 * h])
+    rest = np.radians([8.0 + 20.0 * s, 4.0 + 14.0 * h, 50.0 - 30.0 * s, 55.0 + 28.0 * h])
     onsets, strength = feats["onsets"], feats["onset_strength"]
     thr = 1.0 - 0.35 * style["beat_rate_gain"]
     weights = _hand_weights(style["handedness"])
