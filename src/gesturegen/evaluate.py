@@ -257,9 +257,13 @@ def _nanmean(values) -> float | None:
 def ground_truth_row(gt, audio, fps: float = 15.0) -> dict:
     """The same field metrics on the real clips: what a perfect model would score."""
     ref = M.joint_mean_speed(gt, fps)
+    shift = max(1, len(gt) // 2)  # another clip's audio: BC's chance level on this data
     return {"l2": 0.0, "lip_sync_error": 0.0, "ftd_mu": 0.0, "ftd_mu_logvar": 0.0,
             "bc": _nanmean([M.beat_consistency(c, a, fps, reference_speed=ref)
                             for c, a in zip(gt, audio)]),
+            "bc_mismatched_audio": _nanmean([
+                M.beat_consistency(c, audio[(i + shift) % len(gt)], fps, reference_speed=ref)
+                for i, c in enumerate(gt)]),
             "l1_div": M.l1_diversity(gt), "sample_diversity": None, "jitter": M.jitter(gt)}
 
 
@@ -348,6 +352,9 @@ def format_table(result: dict) -> str:
            f"{result['settings']['template_mode']}",
            fmt_line(header), fmt_line(["-" * w for w in widths])]
     out += [fmt_line(x) for x in lines]
+    chance = result["ground_truth"].get("bc_mismatched_audio")
+    if chance is not None:
+        out.append(f"BC chance level (ground truth against another clip's audio): {chance:.3f}")
     out.append(f"FTD extractor: {ex['name']} (template_encoder.onnx sha256 {ex['sha256'][:12]})"
                if ex else "FTD extractor: none (no template encoder; pass --vae)")
     return "\n".join(out)
