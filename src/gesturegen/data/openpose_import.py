@@ -20,7 +20,8 @@ MAX_GAP = 3  # frames (15 fps): shorter detection gaps of a point are interpolat
 MIN_PERSON = 0.5  # share of frames that must show a person
 MAX_DURATION_DIFF = 1.0  # s, keypoints and audio may disagree by at most this
 COMMON_FPS = (15.0, 23.976, 24.0, 25.0, 29.97, 30.0, 50.0, 59.94, 60.0)
-JUMP_SHOULDERS = 0.5  # a neck jump of half a shoulder width in one frame is a tracking error
+JUMP_SHOULDERS = 0.5  # neck this far (shoulder widths) off its running median: a tracking error
+MEDIAN_WINDOW = 7  # frames of that running median
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v", ".mpg", ".mpeg")
 
 
@@ -114,13 +115,15 @@ def fill_gaps(kp: np.ndarray, max_gap: int = MAX_GAP) -> np.ndarray:
 
 
 def outlier_frames(kp: np.ndarray) -> np.ndarray:
-    """(F,) frames to drop: an upper-body point missing, or a tracking jump of the neck."""
+    """(F,) frames to drop: an upper-body point missing, a tracking jump, an odd body size."""
     bad = sdt.missing_frames(channels_first(kp))
     width = np.linalg.norm(kp[:, 2, :2] - kp[:, 5, :2], axis=-1)
     ref = np.median(width[~bad]) if (~bad).any() else 1.0
     neck = kp[:, 1, :2]
-    jump = np.zeros(len(kp), dtype=bool)
-    jump[1:] = np.linalg.norm(np.diff(neck, axis=0), axis=-1) > JUMP_SHOULDERS * ref
+    half = MEDIAN_WINDOW // 2
+    padded = np.pad(neck, ((half, half), (0, 0)), mode="edge")
+    med = np.median(np.lib.stride_tricks.sliding_window_view(padded, MEDIAN_WINDOW, axis=0), -1)
+    jump = np.linalg.norm(neck - med, axis=-1) > JUMP_SHOULDERS * ref
     odd_width = np.abs(width - ref) > 0.4 * ref
     return bad | jump | odd_width
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -97,12 +98,12 @@ def read_clip(path, audio: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         raise ValueError(f"{path}: clip file listed in {CSV_NAME} is missing")
     try:
         with np.load(path, allow_pickle=False) as z:
-            pose = _fit_pose(z["pose"], path)
-            wave = _fit_audio(z["audio"], path) if audio else None
-    except (OSError, KeyError, EOFError) as e:
+            pose = z["pose"]
+            wave = z["audio"] if audio else None
+    except (OSError, KeyError, EOFError, ValueError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not a readable SDT clip NPZ with 'pose' and 'audio' "
                          f"({e})") from e
-    return pose, wave
+    return _fit_pose(pose, path), (_fit_audio(wave, path) if audio else None)
 
 
 def missing_frames(pose: np.ndarray) -> np.ndarray:

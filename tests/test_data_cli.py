@@ -1,0 +1,81 @@
+"""`gesturegen dataset synth|stats|import|show` through the CLI: success and clean failures."""
+
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+import gesturegen.cli
+
+
+def _run(*args):
+    return CliRunner().invoke(gesturegen.cli.main, ["-q", "dataset", *map(str, args)])
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    result = _run("synth", "-o", root, "--clips", 4, "--seed", 1, "--speaker", "s", "-j", 1)
+    assert result.exit_code == 0, result.output
+    return root / "s"
+
+
+def test_synth_stats_show(small, tmp_path):
+    from gesturegen.render import probe
+
+    before = (small / "stats.json").read_bytes()
+    assert _run("stats", small).exit_code == 0
+    assert (small / "stats.json").read_bytes() == before
+    out = tmp_path / "clip.mp4"
+    result = _run("show", small, "--clip", 2, "-o", out)
+    assert result.exit_code == 0, result.output
+    info = probe(out)
+    assert info["num_video_frames"] == 64 and info["audio_codec"] is not None
+
+
+def _one_error_line(result):
+    assert result.exit_code == 1, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    return lines[0]
+
+
+def test_bad_inputs_exit_1_with_one_line(small, tmp_path):
+    assert "not babble, espeak" in _one_error_line(
+        _run("synth", "-o", tmp_path, "--clips", 2, "--audio", tmp_path / "nope"))
+    assert "already holds files" in _one_error_line(
+        _run("synth", "-o", small.parent, "--clips", 2, "--speaker", "s"))
+    assert "unknown espeak language" in _one_error_line(
+        _run("synth", "-o", tmp_path, "--clips", 2, "--audio", "espeak", "--languages", "xx"))
+    assert "no audio files" in _one_error_line(
+        _run("synth", "-o", tmp_path / "o", "--clips", 2, "--audio", tmp_path))
+    assert "processed_137.csv" in _one_error_line(_run("stats", tmp_path))
+    assert "out of range" in _one_error_line(_run("show", small, "--clip", 9, "-o",
+                                                  tmp_path / "x.mp4"))
+    assert "OpenPose" in _one_error_line(
+        _run("import", "--keypoints", tmp_path / "none", "--audio", tmp_path / "a.wav",
+             "-o", tmp_path, "--speaker", "me"))
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert _run("synth", "--clips", 2).exit_code == 2  # no -o
+    assert _run("synth", "-o", tmp_path, "--clips", 0).exit_code == 2
+
+
+def test_espeak_missing_is_a_clean_error(tmp_path, monkeypatch):
+    import shutil
+
+    real_which = shutil.which
+    monkeypatch.setattr(shutil, "which", lambda n: None if n == "espeak-ng" else real_which(n))
+    line = _one_error_line(_run("synth", "-o", tmp_path, "--clips", 2, "--audio", "espeak"))
+    assert "espeak-ng is not installed" in line
+
+
+def test_data_modules_never_import_torch():
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import gesturegen.data.sdt, gesturegen.data.stats, gesturegen.data.generate\n"
+            "import gesturegen.data.espeak, gesturegen.data.openpose_import\n"
+            "import gesturegen.cli.dataset")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
