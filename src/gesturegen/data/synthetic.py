@@ -89,12 +89,22 @@ def _hand_weights(handedness: float) -> np.ndarray:
         handedness, np.array([0.8, 0.8]))
 
 
+def _beat_candidates(feats) -> tuple[np.ndarray, np.ndarray]:
+    """Times (frames) and strengths (0..1) of prosodic events a beat may land on: syllable
+    onsets (by how loud the syllable gets) and pitch peaks (by how high they rise)."""
+    times = np.concatenate([feats["onsets"], feats["pitch_peaks"]])
+    strength = np.concatenate([feats["onset_strength"],
+                               np.clip(0.55 + feats["pitch_strength"] / 10.0, 0.0, 1.0)])
+    order = np.argsort(times, kind="stable")
+    return times[order], strength[order]
+
+
 def _arm_angles(feats, style, rng, n) -> tuple[np.ndarray, np.ndarray]:
     """(2, F, 4) joint angles of (left, right) arms and (2, F) beat activation."""
     t = np.arange(n, dtype=np.float64)
     h, s = style["rest_height"], style["arm_spread"]
     rest = np.radians([8.0 + 20.0 * s, 4.0 + 14.0 * h, 50.0 - 30.0 * s, 55.0 + 28.0 * h])
-    onsets, strength = feats["onsets"], feats["onset_strength"]
+    onsets, strength = _beat_candidates(feats)
     thr = 1.0 - 0.35 * style["beat_rate_gain"]
     weights = _hand_weights(style["handedness"])
     angles = np.broadcast_to(rest, (2, n, 4)).copy()
