@@ -129,13 +129,15 @@ def export_generator(generator: nn.Module, path) -> None:
                      ["mel", "num_frames"], ["poses"], {"mel": {2: time_dim}, "num_frames": None})
 
 
-def export_vae(vae: nn.Module, folder) -> None:
+def export_vae(vae: nn.Module, folder, decoder: bool = True) -> None:
     """template_encoder.onnx (poses -> mu, logvar) and template_decoder.onnx (code -> poses)."""
     vae = vae.eval()
     batch = torch.export.Dim("B", min=1, max=4096)
     poses = torch.zeros(2, EXPORT_FRAMES, 2, 121)
     _onnx_export(EncoderGraph(vae), (poses,), Path(folder) / ENCODER_FILE, ["poses"],
                  ["mu", "logvar"], {"poses": {0: batch}})
+    if not decoder:
+        return
     code = torch.zeros(2, vae.code_dim)
     _onnx_export(vae.decoder, (code,), Path(folder) / DECODER_FILE, ["code"], ["poses"],
                  {"code": {0: batch}})
@@ -179,6 +181,21 @@ def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> d
         out["max_abs_diff"].append(float(np.abs(got - ref).max()))
         out["frames"].append(int(got.shape[1]))
     return out
+
+
+def vae_parity(vae: nn.Module, folder, seed=0) -> float:
+    """Max abs difference of encoder mu (and decoder poses when exported), ORT vs torch."""
+    rng = np.random.default_rng(seed)
+    poses = rng.standard_normal((3, EXPORT_FRAMES, 2, 121)).astype(np.float32)
+    mu = _session(Path(folder) / ENCODER_FILE).run(["mu"], {"poses": poses})[0]
+    with torch.no_grad():
+        worst = float(np.abs(mu - vae.encoder(torch.from_numpy(poses))[0].numpy()).max())
+        if (Path(folder) / DECODER_FILE).is_file():
+            code = rng.standard_normal((3, vae.code_dim)).astype(np.float32)
+            got = _session(Path(folder) / DECODER_FILE).run(["poses"], {"code": code})[0]
+            ref = vae.decoder(torch.from_numpy(code)).numpy()
+            worst = max(worst, float(np.abs(got - ref).max()))
+    return worst
 
 
 def pixel_difference(cfg: ModelConfig, onnx_a, onnx_b, seconds=PARITY_SECONDS, seed=0) -> dict:
@@ -281,7 +298,8 @@ def _replace_dir(tmp: Path, out: Path) -> None:
 
 
 def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, templates=None,
-                 quantize: str = "none", force: bool = False, check: bool = True) -> dict:
+                 quantize: str = "none", force: bool = False, check: bool = True,
+                 vae_decoder: bool = True) -> dict:
     """Export everything into a temp folder beside `out_dir`, check it, then rename it in.
 
     Returns the export report (parity figures, quantization error) also stored in model.json.
@@ -293,7 +311,8 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
     tmp.mkdir()
     try:
-        report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check)
+        report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check,
+                              vae_decoder)
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -301,7 +320,8 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     return report
 
 
-def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check) -> dict:
+def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check,
+                 vae_decoder=True) -> dict:
     generator = generator.eval()
     gen_path = tmp / GENERATOR_FILE
     export_generator(generator, gen_path)
@@ -315,7 +335,12 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
             raise RuntimeError(f"export parity check failed: onnxruntime differs from torch by "
                                f"{worst:.2e} > {PARITY_TOL:g} (normalized poses)")
     if vae is not None:
-        export_vae(vae, tmp)
+        export_vae(vae, tmp, decoder=vae_decoder)
+        if check:
+            report["vae_parity_max_abs_diff"] = worst = vae_parity(vae, tmp)
+            if worst > PARITY_TOL:
+                raise RuntimeError(f"template VAE export parity check failed: onnxruntime "
+                                   f"differs from torch by {worst:.2e} > {PARITY_TOL:g}")
     if templates is not None:
         rows = np.asarray(templates, dtype=np.float32)
         if rows.ndim != 2:
@@ -341,3 +366,81 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
     cfg.export = report
     cfg.save(tmp / CONFIG_FILE)
     return report
+
+
+def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
+    """training and metrics entries of model.json from a run folder."""
+    from gesturegen.train.runs import read_metrics
+
+    try:
+        records = read_metrics(run_dir)
+    except (OSError, ValueError):
+        records = []
+    steps = [r for r in records if "time" in r]
+    vals = [r for r in records if "val_l1" in r]
+    stats = config.get("stats") or {}
+    training = {
+        "recipe": config.get("recipe"), "preset": config.get("preset"),
+        "steps": extras.get("step"), "num_parameters": config.get("num_parameters"),
+        "wall_time_s": steps[-1]["time"] if steps else None,
+        "speaker": stats.get("speaker"),
+        "data": os.path.basename(str((config.get("data") or {}).get("path", ""))),
+        "num_train_clips": (config.get("data") or {}).get("num_train"),
+        "seed": config.get("seed"),
+    }
+    metrics = {"val_l1": vals[-1]["val_l1"]} if vals else {}
+    return training, metrics
+
+
+def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> ModelConfig:
+    """ModelConfig of a training run's config.json (stats, template kind, preset)."""
+    from gesturegen.skeleton import to_global
+
+    hier = bool(config.get("hierarchical", True))
+    stats = config.get("stats") or {}
+    part = stats.get("hierarchical" if hier else "relative", stats)
+    if "mean" not in part or "std" not in part:
+        raise ValueError("run config.json has no pose statistics (stats.mean/std); "
+                         "was it written by `gesturegen train`?")
+    scale = float(stats.get("scale_factor", 1.0))
+    mean = np.asarray(part["mean"], dtype=np.float32).reshape(2, 121)
+    kind = config["template"]["kind"]
+    from gesturegen.config import default_anchor
+
+    return ModelConfig(
+        name=name, mean=list(map(float, part["mean"])), std=list(map(float, part["std"])),
+        scale_factor=scale, hierarchical=hier,
+        anchor=default_anchor(to_global(mean) if hier else mean, scale),
+        template_kind=kind, template_dim=int(config["template"]["dim"]) if kind != "none" else 0,
+        preset=config.get("preset", "sdt"), norm=config.get("norm", "IN*"),
+        training=training, metrics=metrics)
+
+
+def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,
+               name: str | None = None, checkpoint=None, metrics: dict | None = None) -> dict:
+    """A generator training run (+ its or another run's template VAE) -> model bundle."""
+    from gesturegen.train import load_run
+
+    config, model, extras = load_run(run_dir, checkpoint)
+    if config["model"]["kind"] == "vae":
+        raise ValueError(f"{run_dir}: is a template VAE run; export a generator run and give "
+                         f"this one with --vae")
+    kind = config["template"]["kind"]
+    if kind not in ("bp", "vae", "none"):
+        raise ValueError(f"{run_dir}: template kind {kind!r} (frame-wise templates) cannot be "
+                         f"exported; the runtime takes one template per clip")
+    vae = extras.get("vae")
+    if vae_run is not None:
+        vcfg, vae, _ = load_run(vae_run)
+        if vcfg["model"]["kind"] != "vae":
+            raise ValueError(f"--vae {vae_run}: is not a template VAE run (recipe vae)")
+        if kind != "none" and vae.code_dim != model.template_dim:
+            raise ValueError(f"--vae {vae_run}: code dim {vae.code_dim} differs from the "
+                             f"generator's template dim {model.template_dim}")
+    if kind == "vae" and vae is None:
+        raise ValueError(f"{run_dir}: an sdt-vae run without its VAE; give it with --vae RUN")
+    training, run_metrics = _run_summary(run_dir, config, extras)
+    cfg = config_from_run(config, name or Path(out_dir).name, training,
+                          dict(run_metrics, **(metrics or {})))
+    return write_bundle(out_dir, model, cfg, vae=vae, templates=extras.get("templates"),
+                        quantize=quantize, force=force)
