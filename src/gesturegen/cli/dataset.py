@@ -47,8 +47,10 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite)
                              languages=langs, jobs=jobs, overwrite=overwrite,
                              progress=not _quiet(ctx))
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
+    short = (f"; the audio folder holds speech for only {summary['clips']} of the "
+             f"{clips} clips asked for" if summary["clips"] < clips else "")
     _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']} "
-              f"in {time.perf_counter() - t0:.1f} s")
+              f"in {time.perf_counter() - t0:.1f} s{short}")
 
 
 @dataset.command()
