@@ -41,7 +41,8 @@ def _styles(speaker_dir):
 def test_layout(synth):
     rows = read_rows(synth)
     assert len(rows) == N_CLIPS
-    assert list(rows[0]) == CSV_COLUMNS
+    assert list(rows[0]) == CSV_COLUMNS + ["language", "voice"]
+    assert {r["language"] for r in rows} == {"babble"}
     assert {r["dataset"] for r in rows} == {"train", "dev", "test"}
     with np.load(synth / rows[0]["pose_fn"]) as z:
         assert sorted(z.files) == ["audio", "pose"]

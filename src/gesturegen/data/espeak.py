@@ -93,8 +93,10 @@ def speak(text: str, voice: str, rate: int, pitch: int) -> np.ndarray:
     return np.asarray(wave, dtype=np.float32)
 
 
-def espeak_stream(n_samples: int, rng: np.random.Generator, languages=LANGUAGES) -> np.ndarray:
-    """At least `n_samples` of one voice speaking random sentences, with pauses between them.
+def espeak_stream(n_samples: int, rng: np.random.Generator,
+                  languages=LANGUAGES) -> tuple[np.ndarray, dict]:
+    """At least `n_samples` of one voice speaking random sentences, with pauses between them,
+    and what spoke: dict(language, voice, rate, pitch).
 
     One voice, rate and pitch per stream, like one speaker's recording session.
     """
@@ -117,4 +119,5 @@ def espeak_stream(n_samples: int, rng: np.random.Generator, languages=LANGUAGES)
         total += wave.size + pause.size
     stream = np.concatenate(parts)
     peak = float(np.max(np.abs(stream))) or 1.0
-    return stream * np.float32(rng.uniform(0.4, 0.8) / peak)
+    info = {"language": language, "voice": voice, "rate": rate, "pitch": pitch}
+    return stream * np.float32(rng.uniform(0.4, 0.8) / peak), info

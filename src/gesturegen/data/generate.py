@@ -27,25 +27,28 @@ def _clip_seeds(seed: int, k: int):
     return [np.random.default_rng(s) for s in np.random.SeedSequence([seed, k]).spawn(3)]
 
 
-def _espeak_waves(seed: int, task: int, n: int, languages) -> list[np.ndarray]:
+def _espeak_waves(seed: int, task: int, n: int, languages) -> tuple[list[np.ndarray], dict]:
     from gesturegen.data.espeak import espeak_stream
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, task, 1]))
-    stream = espeak_stream(n * CLIP_SAMPLES, rng, languages)
-    return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)]
+    stream, info = espeak_stream(n * CLIP_SAMPLES, rng, languages)
+    return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)], info
 
 
 def _make_task(job: dict) -> list[dict]:
     """Make and write the clips of one task; returns their CSV and style rows."""
     ks, seed, out = job["clips"], job["seed"], Path(job["speaker_dir"])
+    voice = {"language": job["audio"], "voice": ""}  # what speaks in these clips
     if job["audio"] == "espeak":
-        waves = _espeak_waves(seed, job["task"], len(ks), job["languages"])
+        waves, voice = _espeak_waves(seed, job["task"], len(ks), job["languages"])
     elif job["audio"] == "folder":
         waves = job["waves"]
     else:
         waves = [None] * len(ks)
     rows = []
-    for k, wave in zip(ks, waves):
+    for i, (k, wave) in enumerate(zip(ks, waves)):
+        if job["audio"] == "folder":
+            voice = {"language": "folder", "voice": job["sources"][i]}
         r_style, r_audio, r_motion = _clip_seeds(seed, k)
         style = sample_style(r_style)
         if wave is None:
@@ -57,14 +60,16 @@ def _make_task(job: dict) -> list[dict]:
         rows.append({
             "dataset": SPLIT_OF_DIGIT[k % 10], "start": 0, "end": CLIP_FRAMES,
             "interval_id": name, "pose_fn": pose_fn, "audio_fn": pose_fn, "video_fn": "",
-            "speaker": job["speaker"], "index": k,
+            "speaker": job["speaker"], "index": k, "language": voice["language"],
+            "voice": voice["voice"],
             **{c: f"{style[c]:.6g}" for c in STYLE_COLUMNS},
         })
     return rows
 
 
-def folder_waves(folder, clips: int) -> list[np.ndarray]:
-    """Cut the speech files of a folder (sorted by name) into consecutive 64-frame clips."""
+def folder_waves(folder, clips: int) -> tuple[list[np.ndarray], list[str]]:
+    """Cut the speech files of a folder (sorted by name) into consecutive 64-frame clips;
+    returns the clips and the file (relative to the folder) each came from."""
     from gesturegen.audio import load_audio
     from gesturegen.data.features import analyse
 
@@ -72,18 +77,19 @@ def folder_waves(folder, clips: int) -> list[np.ndarray]:
     files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_EXTENSIONS)
     if not files:
         raise ValueError(f"{folder}: no audio files ({', '.join(AUDIO_EXTENSIONS)}) in the folder")
-    waves = []
+    waves, sources = [], []
     for path in files:
         wave = load_audio(path)
         for start in range(0, wave.size - CLIP_SAMPLES + 1, CLIP_SAMPLES):
             piece = wave[start:start + CLIP_SAMPLES]
             if (analyse(piece, CLIP_FRAMES)["loudness"] > 0.2).mean() >= MIN_SPEECH:
                 waves.append(piece)
+                sources.append(path.relative_to(folder).as_posix())
             if len(waves) == clips:
-                return waves
+                return waves, sources
     if not waves:
         raise ValueError(f"{folder}: no file holds a 4.3 s stretch of speech to cut a clip from")
-    return waves
+    return waves, sources
 
 
 def check_target(speaker_dir: Path, overwrite: bool) -> None:
@@ -121,7 +127,7 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
     elif audio != "babble":
         if not Path(audio).is_dir():
             raise ValueError(f"--audio {audio}: not babble, espeak or an existing folder")
-        waves = folder_waves(audio, clips)
+        waves, sources = folder_waves(audio, clips)
         clips = len(waves)
     check_target(speaker_dir, overwrite)
     tasks = []
@@ -130,7 +136,8 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
                       "speaker_dir": str(speaker_dir), "languages": languages,
                       "audio": "folder" if waves is not None else audio,
-                      "waves": [waves[k] for k in ks] if waves is not None else None})
+                      "waves": [waves[k] for k in ks] if waves is not None else None,
+                      "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
     return finish_dataset(speaker_dir, rows, {"generator": "gesturegen synthetic speaker", "seed": seed,
                                        "clips": clips, "audio": audio if waves is None else
@@ -162,7 +169,8 @@ def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool
     from gesturegen.data.stats import write_stats
     from gesturegen.writers import atomic_path
 
-    sdt.write_rows(speaker_dir, rows)
+    extra = [c for c in ("language", "voice") if rows and c in rows[0]]
+    sdt.write_rows(speaker_dir, rows, sdt.CSV_COLUMNS + extra)
     if styles:
         sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,
                        STYLES_NAME)
