@@ -8,7 +8,7 @@ import pytest
 from gesturegen import audio, skeleton
 from gesturegen.data.stats import load_stats
 from gesturegen.train.data import CLIP_AUDIO, MEL_FRAMES, crop_pad, load_clips, pose_stats
-from test_train_fixtures import tiny_speaker, write_speaker  # noqa: F401
+from test_train_fixtures import one_torch_thread, tiny_speaker, write_speaker  # noqa: F401
 
 BUNDLE = os.path.join(os.path.dirname(__file__), "fixtures", "tiny_bundle")
 

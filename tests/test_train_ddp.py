@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("torch")
 
-from test_train_fixtures import tiny_speaker  # noqa: E402,F401
+from test_train_fixtures import one_torch_thread, tiny_speaker  # noqa: E402,F401
 
 TIMEOUT = 120  # s; the run itself takes a few seconds
 

@@ -10,7 +10,7 @@ pytest.importorskip("torch")
 from click.testing import CliRunner  # noqa: E402
 
 import gesturegen.cli  # noqa: E402
-from test_train_fixtures import tiny_speaker, write_speaker  # noqa: E402,F401
+from test_train_fixtures import one_torch_thread, tiny_speaker, write_speaker  # noqa: E402,F401
 
 TINY = ["--preset", "tiny", "--batch-size", "4", "--quiet", "--steps", "2"]
 

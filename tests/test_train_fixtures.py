@@ -86,3 +86,13 @@ def test_fixture_writes_the_sdt_layout(tmp_path):
     with open(os.path.join(folder, "stats.json")) as f:
         assert len(json.load(f)["hierarchical"]["std"]) == 242
 
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny models gain nothing from threads, and on a busy 2-core box spinning threads cost."""
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -15,7 +15,7 @@ from gesturegen.train import load_run  # noqa: E402
 from gesturegen.train.loop import train  # noqa: E402
 from gesturegen.train.runs import read_metrics  # noqa: E402
 from gesturegen.train.setup import TrainOptions  # noqa: E402
-from test_train_fixtures import tiny_speaker  # noqa: E402,F401
+from test_train_fixtures import one_torch_thread, tiny_speaker  # noqa: E402,F401
 
 TINY = ["--preset", "tiny", "--batch-size", "4", "--quiet"]
 

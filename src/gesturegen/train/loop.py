@@ -175,75 +175,117 @@ def _prepare(o: TrainOptions, dist):
     return o, stats, train_set, val_set, per_rank
 
 
-def train(o: TrainOptions) -> dict:
-    """Run one recipe to its step budget; returns a summary (rank 0's view)."""
-    dist = init_distributed(o.device)
-    o, stats, train_set, val_set, per_rank = _prepare(o, dist)
-    device = dist.device
-    net, model, vae, vae_cfg = _build(o, train_set)
-    net.to(device)
-    optimizers = _optimizers(net, o)
-    noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
-    order = _Order(len(train_set), per_rank, o.seed, dist.rank, dist.world)
-    total = o.steps or (o.epochs or DEFAULT_EPOCHS) * order.per_epoch
-    every = o.checkpoint_every or order.per_epoch
-    step = 0
-    if o.resume:
-        step = _restore(runs.last_checkpoint(o.resume), net, optimizers, noise)
-    else:
-        config = run_config(o, stats, train_set, val_set, model, num_parameters(model), vae_cfg)
-        if dist.main:
+class _Trainer:
+    """One process's training: the net, its optimisers, the data order and the run folder."""
+
+    def __init__(self, o: TrainOptions, dist):
+        self.dist = dist
+        self.o, stats, self.train_set, self.val_set, per_rank = _prepare(o, dist)
+        if dist.world > 1:  # every rank checked the run folder before rank 0 writes into it
+            torch.distributed.barrier()
+        o, self.device = self.o, dist.device
+        self.net, model, self.vae, vae_cfg = _build(o, self.train_set)
+        self.net.to(self.device)
+        self.optimizers = _optimizers(self.net, o)
+        self.noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
+        self.order = _Order(len(self.train_set), per_rank, o.seed, dist.rank, dist.world)
+        self.total = o.steps or (o.epochs or DEFAULT_EPOCHS) * self.order.per_epoch
+        self.every = o.checkpoint_every or self.order.per_epoch
+        self.step = 0
+        if o.resume:
+            self.step = _restore(runs.last_checkpoint(o.resume), self.net, self.optimizers,
+                                 self.noise)
+        elif dist.main:
+            config = run_config(o, stats, self.train_set, self.val_set, model,
+                                num_parameters(model), vae_cfg)
+            config["processes"] = dist.world
             os.makedirs(o.out, exist_ok=True)
             runs.write_json(runs.config_path(o.out), config)
-    wrapped = net
-    if dist.world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
+        self.wrapped = self.net
+        if dist.world > 1:
+            from torch.nn.parallel import DistributedDataParallel as DDP
 
-        wrapped = DDP(net, device_ids=[device.index] if device.type == "cuda" else None)
-    log = runs.MetricsLog(o.out, resume_step=step if o.resume else None) if dist.main else None
-    mel_all, poses_all = torch.from_numpy(train_set.mel), torch.from_numpy(train_set.poses)
-    amp = o.precision == "bf16"
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.wrapped = DDP(self.net, device_ids=ids)
+        self.log = runs.MetricsLog(o.out, self.step if o.resume else None) if dist.main else None
+        self.mel = torch.from_numpy(self.train_set.mel)
+        self.poses = torch.from_numpy(self.train_set.poses)
 
-    def autocast():
-        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp)
+    def autocast(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16,
+                              enabled=self.o.precision == "bf16")
 
-    bar = _progress(total, step, o.quiet or not dist.main)
-    stop = min(total, o.stop_after) if o.stop_after else total
-    tic, last = time.time(), {}
-    net.train()
-    while step < stop:
-        idx = order.batch_at(step)
-        factor = _lr_factor(step, total, order.per_epoch, o)
-        for name, opt in optimizers.items():
+    def train_step(self) -> tuple[dict, float]:
+        """One optimisation step on the batch the order assigns to this step."""
+        o, idx = self.o, self.order.batch_at(self.step)
+        factor = _lr_factor(self.step, self.total, self.order.per_epoch, o)
+        for name, opt in self.optimizers.items():
             base = o.lr * (o.template_lr_scale if name == "templates" else 1.0)
             for group in opt.param_groups:
                 group["lr"] = base * factor
-        mel, gt = mel_all[idx].to(device), poses_all[idx].to(device)
-        eps = torch.randn((len(idx), o.template_dim), generator=noise) \
-            if o.recipe == "vae" else None
-        with autocast():
-            out = wrapped(mel, gt, idx.to(device), eps)
-        loss, losses = net.losses(out, gt)
-        for opt in optimizers.values():
+        mel, gt = self.mel[idx].to(self.device), self.poses[idx].to(self.device)
+        eps = None
+        if o.recipe == "vae":
+            eps = torch.randn((len(idx), o.template_dim), generator=self.noise)
+        with self.autocast():
+            out = self.wrapped(mel, gt, idx.to(self.device), eps)
+        loss, losses = self.net.losses(out, gt)
+        for opt in self.optimizers.values():
             opt.zero_grad(set_to_none=True)
         loss.backward()
-        for opt in optimizers.values():
+        for opt in self.optimizers.values():
             opt.step()
-        step += 1
-        last = _reduce(losses, dist)
-        if dist.main:
-            log.write(step=step, epoch=(step - 1) // order.per_epoch, lr=o.lr * factor,
-                      time=round(time.time() - tic, 3), **last)
-            bar.update(1)
-            bar.set_postfix({k: f"{v:.4f}" for k, v in last.items()})
-        if step % every == 0 or step == stop:
-            _checkpoint(o, net, optimizers, noise, vae, val_set, train_set, device,
-                        autocast, step, log, dist)
-    bar.close()
-    if dist.world > 1:
-        torch.distributed.barrier()
-    return {"run": o.out, "main": dist.main, "step": step, "total": total, "losses": last,
-            "wall_s": time.time() - tic}
+        self.step += 1
+        return _reduce(losses, self.dist), o.lr * factor
+
+    def checkpoint(self) -> None:
+        """Validate, then (rank 0) write the checkpoint and the templates."""
+        net, o = self.net, self.o
+        val_l1 = _validate(net, self.val_set, o, self.device, self.autocast)
+        if isinstance(net, VAENet):  # the mu of every training clip is its template
+            net.templates = net.encode_all(self.poses, o.batch_size, self.device)
+        if not self.dist.main:
+            return
+        if val_l1 is not None:
+            self.log.write(step=self.step, val_l1=val_l1)
+        runs.save_checkpoint(o.out, _state(net, self.optimizers, self.noise, self.vae), self.step)
+        _prune(o.out, o.keep_checkpoints)
+        if net.templates is not None:
+            runs.save_templates(o.out, net.templates.detach().float().cpu().numpy())
+
+    def run(self) -> dict:
+        o, main = self.o, self.dist.main
+        stop = min(self.total, o.stop_after) if o.stop_after else self.total
+        bar = _progress(self.total, self.step, o.quiet or not main)
+        tic, last = time.time(), {}
+        elapsed = self.log.elapsed if main else 0.0  # wall clock continues across resumes
+        self.net.train()
+        try:
+            while self.step < stop:
+                last, lr = self.train_step()
+                if main:
+                    self.log.write(step=self.step, epoch=(self.step - 1) // self.order.per_epoch,
+                                   lr=lr, time=round(elapsed + time.time() - tic, 3), **last)
+                    bar.update(1)
+                    bar.set_postfix({k: f"{v:.4f}" for k, v in last.items()})
+                if self.step % self.every == 0 or self.step == stop:
+                    self.checkpoint()
+        except KeyboardInterrupt:
+            bar.close()
+            if main and not o.quiet:
+                print(f"interrupted at step {self.step}; `gesturegen train --resume {o.out}` "
+                      "continues from the last checkpoint", file=sys.stderr)
+            raise
+        bar.close()
+        if self.dist.world > 1:
+            torch.distributed.barrier()
+        return {"run": o.out, "main": main, "step": self.step, "total": self.total,
+                "losses": last, "wall_s": time.time() - tic}
+
+
+def train(o: TrainOptions) -> dict:
+    """Run one recipe to its step budget (or `stop_after`); returns rank 0's summary."""
+    return _Trainer(o, init_distributed(o.device)).run()
 
 
 def _reduce(losses: dict, dist) -> dict:
@@ -252,22 +294,6 @@ def _reduce(losses: dict, dist) -> dict:
         torch.distributed.all_reduce(values)
         values /= dist.world
     return {k: float(v) for k, v in zip(losses, values.cpu())}
-
-
-def _checkpoint(o, net, optimizers, noise, vae, val_set, train_set, device, autocast,
-                step, log, dist) -> None:
-    """Validate, then (rank 0) write the checkpoint and the templates."""
-    val_l1 = _validate(net, val_set, o, device, autocast)
-    if isinstance(net, VAENet):  # the mu of every training clip is its template
-        net.templates = net.encode_all(torch.from_numpy(train_set.poses), o.batch_size, device)
-    if not dist.main:
-        return
-    if val_l1 is not None:
-        log.write(step=step, val_l1=val_l1)
-    runs.save_checkpoint(o.out, _state(net, optimizers, noise, vae), step)
-    _prune(o.out, o.keep_checkpoints)
-    if net.templates is not None:
-        runs.save_templates(o.out, net.templates.detach().float().cpu().numpy())
 
 
 def _progress(total: int, initial: int, quiet: bool):

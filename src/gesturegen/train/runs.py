@@ -89,8 +89,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
 def last_checkpoint(run_dir) -> str:
     path = os.path.join(checkpoint_dir(run_dir), "last.pt")
     if not os.path.isfile(path):
-        raise ValueError(f"{run_dir}: has no checkpoint yet (checkpoints/last.pt); "
-                         "start it again without --resume")
+        raise ValueError(f"{run_dir}: has no checkpoint (checkpoints/last.pt): it stopped "
+                         "before its first one; delete the folder and start the run again")
     return path
 
 
@@ -107,6 +107,7 @@ class MetricsLog:
 
     def __init__(self, run_dir, resume_step: int | None = None):
         self.path = os.path.join(os.fspath(run_dir), "metrics.jsonl")
+        self.elapsed = 0.0  # s of training before this process (a resumed run's clock)
         if resume_step is not None and os.path.exists(self.path):
             self._truncate(resume_step)
 
@@ -114,6 +115,8 @@ class MetricsLog:
         """Drop lines past the resumed step so a resumed run's log reads as one run."""
         with open(self.path, encoding="utf-8") as f:
             keep = [ln for ln in f if ln.strip() and json.loads(ln).get("step", 0) <= step]
+        times = [json.loads(ln)["time"] for ln in keep if '"time"' in ln]
+        self.elapsed = float(times[-1]) if times else 0.0
         with atomic_path(self.path) as tmp:
             with open(tmp, "w", encoding="utf-8") as f:
                 f.writelines(keep)
