@@ -92,20 +92,23 @@ def test_bp_checkpoint_maps_onto_the_generator(tmp_path):
     assert has_decoder and np.array_equal(vae_templates, mu.numpy())
 
 
-def test_import_sdt_vae_bundle_matches_torch(tmp_path):
-    gen, vae, _, mu, _, vae_ckpt, sdt_vae = _reference_ckpts(tmp_path)
+def test_import_bp_bundle_matches_torch(tmp_path):
+    """One full import (the slow part: ONNX export); the VAE variants are checked above."""
+    gen, vae, codes, _, bp, _, _ = _reference_ckpts(tmp_path)
     stats = _stats_file(tmp_path / "speakers_stat.py")
     out = tmp_path / "bundle"
-    res = CliRunner().invoke(main, ["import-sdt", str(sdt_vae), "--speaker", "tiny_guy",
-                                    "--stats", str(stats), "--vae", str(vae_ckpt),
-                                    "-o", str(out)])
+    res = CliRunner().invoke(main, ["import-sdt", str(bp), "--speaker", "tiny_guy",
+                                    "--stats", str(stats), "-o", str(out)])
     assert res.exit_code == 0, res.output
     model = load_model(out)
     cfg = model.config
     st = speaker_stats(stats, "tiny_guy")
-    assert cfg.template_kind == "vae" and cfg.template_dim == DIM and cfg.preset == "tiny"
+    assert cfg.template_kind == "bp" and cfg.template_dim == DIM and cfg.preset == "tiny"
     assert np.allclose(cfg.mean, st["mean"]) and cfg.scale_factor == 1.25 and cfg.hierarchical
-    assert np.allclose(model.templates, mu.numpy())  # SDT-VAE templates: the VAE's clip mu
+    assert np.allclose(model.templates, codes.numpy())
+    assert (out / "template_encoder.onnx").is_file()  # the FGD encoder the checkpoint carries
+    assert not (out / "template_decoder.onnx").exists()
+    mu = codes
     # The bundle computes what the reference generator computes on the same mel.
     n = 70001
     wave = np.random.default_rng(0).standard_normal(n).astype(np.float32) * 0.1

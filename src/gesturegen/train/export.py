@@ -284,6 +284,23 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
     pre.unlink()
 
 
+def quantize_in_place(gen_path: Path, cfg: ModelConfig, kind: str, force: bool) -> dict:
+    """Quantize generator.onnx, measure it against fp32 in pixels; refuse > 1 px mean."""
+    fp32 = gen_path.with_name("generator_fp32.onnx")
+    os.replace(gen_path, fp32)
+    quantize_generator(fp32, gen_path, kind, cfg)
+    q = dict(pixel_difference(cfg, fp32, gen_path), kind=kind)
+    log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", kind, q["mean_px"],
+             q["max_px"], *cfg.canvas)
+    if q["mean_px"] > QUANT_MAX_PX and not force:
+        os.replace(fp32, gen_path)
+        raise ValueError(f"{kind} export is {q['mean_px']:.2f} px off fp32 on average "
+                         f"(limit {QUANT_MAX_PX} px at {cfg.canvas[1]}p); no bundle written. "
+                         f"Use --quantize none, or --force to write it anyway")
+    fp32.unlink()
+    return q
+
+
 def _replace_dir(tmp: Path, out: Path) -> None:
     """Swap the finished temp folder in for `out` (an earlier bundle is replaced)."""
     if out.exists():
@@ -351,18 +368,7 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
         cfg.num_templates = len(rows)
     cfg.quantize = quantize
     if quantize != "none":
-        fp32 = tmp / "generator_fp32.onnx"
-        os.replace(gen_path, fp32)
-        quantize_generator(fp32, gen_path, quantize, cfg)
-        q = pixel_difference(cfg, fp32, gen_path)
-        fp32.unlink()
-        report["quantization"] = dict(q, kind=quantize)
-        log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", quantize, q["mean_px"],
-                 q["max_px"], *cfg.canvas)
-        if q["mean_px"] > QUANT_MAX_PX and not force:
-            raise ValueError(f"{quantize} export is {q['mean_px']:.2f} px off fp32 on average "
-                             f"(limit {QUANT_MAX_PX} px at {cfg.canvas[1]}p); no bundle written. "
-                             f"Use --quantize none, or --force to write it anyway")
+        report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
     cfg.export = report
     cfg.save(tmp / CONFIG_FILE)
     return report
