@@ -43,11 +43,13 @@ PRESETS = ["sdt", "small", "tiny"]
               help="Checkpoint (and validate) every N steps [default: every epoch].")
 @click.option("--keep-checkpoints", type=int, default=5, show_default=True,
               help="Step checkpoints kept besides last.pt (0 keeps all).")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads per process [default: torch's choice].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, resume, precision,
-          checkpoint_every, keep_checkpoints, quiet):
+          checkpoint_every, keep_checkpoints, threads, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -66,7 +68,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
         hierarchical=not global_pose, template_dim=template_dim, vae=vae, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
-        keep_checkpoints=keep_checkpoints, quiet=quiet)
+        keep_checkpoints=keep_checkpoints, threads=threads, quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

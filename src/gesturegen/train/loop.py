@@ -285,6 +285,8 @@ class _Trainer:
 
 def train(o: TrainOptions) -> dict:
     """Run one recipe to its step budget (or `stop_after`); returns rank 0's summary."""
+    if o.threads:
+        torch.set_num_threads(o.threads)
     return _Trainer(o, init_distributed(o.device)).run()
 
 

@@ -41,6 +41,7 @@ class TrainOptions:
     precision: str = "fp32"
     checkpoint_every: int | None = None  # steps; None = every epoch
     keep_checkpoints: int = KEEP_CHECKPOINTS
+    threads: int | None = None  # torch intra-op threads (None: torch's default)
     quiet: bool = False
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
 
@@ -100,6 +101,7 @@ def options_for_resume(o: TrainOptions) -> TrainOptions:
     merged.resume = merged.out = o.resume
     merged.data = o.data or merged.data
     merged.device, merged.quiet, merged.stop_after = o.device, o.quiet, o.stop_after
+    merged.threads = o.threads
     if o.epochs is not None or o.steps is not None:
         merged.epochs, merged.steps = o.epochs, o.steps
     return merged
@@ -113,7 +115,7 @@ def run_config(o: TrainOptions, stats, train_set, val_set, model, num_params, va
     """config.json: all that rebuilds the model and says where it came from."""
     kind = runs.TEMPLATE_KIND[o.recipe]
     options = dataclasses.asdict(o)
-    for transient in ("resume", "quiet", "stop_after", "device"):
+    for transient in ("resume", "quiet", "stop_after", "device", "threads"):
         options.pop(transient)
     return {
         "format": runs.RUN_FORMAT, "version": runs.RUN_VERSION, "recipe": o.recipe,

@@ -1,0 +1,43 @@
+"""Loss terms and the LR schedule, checked by hand on small numbers."""
+
+import math
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from gesturegen.train.loop import _lr_factor, _Order  # noqa: E402
+from gesturegen.train.recipes import template_kl  # noqa: E402
+from gesturegen.train.setup import TrainOptions  # noqa: E402
+
+
+def test_template_kl_of_batch_statistics():
+    codes = torch.tensor([[1.0, 0.0], [3.0, 2.0]])  # mean (2, 1), unbiased var (2, 2)
+    expect = 0.5 * ((-math.log(2) + 4 + 2 - 1) + (-math.log(2) + 1 + 2 - 1)) / 2
+    assert float(template_kl(codes)) == pytest.approx(expect, rel=1e-6)
+    assert template_kl(torch.zeros(4, 3)) is None  # zero init: skipped, as the reference
+    frames = codes[:, :, None].expand(2, 2, 5)  # frame-wise codes pool their frames
+    assert float(template_kl(frames)) == pytest.approx(
+        float(template_kl(frames.permute(0, 2, 1).reshape(-1, 2))), rel=1e-6)
+
+
+def test_multistep_schedule_follows_the_reference():
+    epochs = TrainOptions(epochs=100)  # decays after epochs 90 and 98 (MultiStepLR [90, 98])
+    f = [_lr_factor(e * 10, 1000, 10, epochs) for e in (0, 89, 90, 97, 98, 99)]
+    assert f == pytest.approx([1, 1, 0.1, 0.1, 0.01, 0.01])
+    assert _lr_factor(99, 100, 10, TrainOptions(epochs=10)) == pytest.approx(0.1)  # E-2 only
+    steps = TrainOptions(steps=100)
+    assert [_lr_factor(s, 100, 7, steps) for s in (89, 90, 98)] == pytest.approx([1, .1, .01])
+    assert _lr_factor(99, 100, 7, TrainOptions(steps=100, lr_schedule="none")) == 1
+
+
+def test_data_order_is_a_function_of_seed_and_epoch():
+    a, b = _Order(10, 3, seed=1, rank=0, world=1), _Order(10, 3, seed=1, rank=0, world=1)
+    assert a.per_epoch == 3  # drop_last
+    assert [a.batch_at(s).tolist() for s in range(6)] == [b.batch_at(s).tolist()
+                                                         for s in (0, 1, 2, 3, 4, 5)]
+    epoch0 = sum((a.batch_at(s).tolist() for s in range(3)), [])
+    assert len(set(epoch0)) == 9 and epoch0 != sum((a.batch_at(s).tolist()
+                                                   for s in range(3, 6)), [])
+    r0, r1 = _Order(10, 2, 1, 0, 2), _Order(10, 2, 1, 1, 2)  # two ranks: disjoint shards
+    assert not set(r0.batch_at(0).tolist()) & set(r1.batch_at(0).tolist())
