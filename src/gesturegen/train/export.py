@@ -259,11 +259,15 @@ def _to_bf16(src, dst) -> None:
 
 def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
     """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on
-    speech-like noise; bf16: bfloat16 weight storage."""
+    speech-like noise, every Conv but the first; bf16: bfloat16 weight storage.
+
+    The first Conv sees the raw power mel, whose range spans decades: uint8 activations there
+    cost ~3x the pixel error of all other layers together, for ~1% of the work."""
     if kind == "bf16":
         return _to_bf16(src, dst)
     if kind != "int8":
         raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
+    import onnx
     from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
                                           quantize_static)
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -278,9 +282,10 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
     pre = Path(dst).with_name("generator_pre.onnx")
     with _quiet():
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+        convs = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type == "Conv"]
         quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8)
+                        weight_type=QuantType.QInt8, nodes_to_quantize=convs[1:])
     pre.unlink()
 
 
