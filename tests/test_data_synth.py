@@ -161,7 +161,8 @@ def _ridge_cv_r2(x, y, alpha=1.0, folds=4):
         test = np.arange(n) % folds == f
         mu, sd = x[~test].mean(0), x[~test].std(0) + 1e-9
         xt, xv = (x[~test] - mu) / sd, (x[test] - mu) / sd
-        w = np.linalg.solve(xt.T @ xt + alpha * np.eye(x.shape[1]), xt.T @ (y[~test] - y[~test].mean()))
+        yt = y[~test] - y[~test].mean()
+        w = np.linalg.solve(xt.T @ xt + alpha * np.eye(x.shape[1]), xt.T @ yt)
         pred[test] = xv @ w + y[~test].mean()
     return 1.0 - np.sum((y - pred) ** 2) / np.sum((y - y.mean()) ** 2)
 

@@ -1,4 +1,4 @@
-"""`gesturegen dataset synth|stats|import|show`: make, describe, import and look at training data."""
+"""`gesturegen dataset synth|stats|import|show`: make, measure, import and view training data."""
 
 from __future__ import annotations
 

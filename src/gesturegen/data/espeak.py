@@ -41,7 +41,8 @@ _TEMPLATES = (
     "Listen, this {n} is {adv} {a}.",
 )
 _INITIALS = "b p m f d t n l g k h j q x zh ch sh r z c s y w".split()
-_FINALS = "a o e ai ei ao ou an en ang eng ong i ia ie iao iu ian in ing u ua uo uai ui uan un".split()
+_FINALS = ("a o e ai ei ao ou an en ang eng ong i ia ie iao iu ian in ing u ua uo uai ui uan "
+           "un").split()
 
 
 def available() -> bool:

@@ -81,7 +81,7 @@ def analyse(wave: np.ndarray, n_frames: int) -> dict:
     gap = int(MIN_ONSET_GAP * ANALYSIS_RATE)
     onset_idx = _peaks(flux, gap, 0.01)
     # Onset strength: how loud the syllable it starts becomes (peak loudness in the next 150 ms).
-    ahead = np.array([loud100[i:i + 15].max() for i in onset_idx]) if onset_idx.size else np.zeros(0)
+    ahead = np.array([loud100[i:i + 15].max() for i in onset_idx] or [], dtype=np.float64)
     semis = _pitch(frames, loud100 > 0.5)
     voiced = np.isfinite(semis)
     pitch_idx = np.zeros(0, dtype=int)

@@ -139,9 +139,9 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                       "waves": [waves[k] for k in ks] if waves is not None else None,
                       "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
-    return finish_dataset(speaker_dir, rows, {"generator": "gesturegen synthetic speaker", "seed": seed,
-                                       "clips": clips, "audio": audio if waves is None else
-                                       "folder", "languages": list(languages)})
+    info = {"generator": "gesturegen synthetic speaker", "seed": seed, "clips": clips,
+            "audio": audio if waves is None else "folder", "languages": list(languages)}
+    return finish_dataset(speaker_dir, rows, info)
 
 
 def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:

@@ -167,16 +167,17 @@ def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None 
                          f"lasts {audio_s:.1f} s; check --fps or that they are one recording")
     person = _valid(kp)[:, [1, 2, 5]].all(1)
     if person.mean() < MIN_PERSON:
-        raise ValueError(f"{kp_path}: no person (neck and shoulders) in {100 * (1 - person.mean()):.0f}% "
-                         f"of the frames; need one in at least {100 * MIN_PERSON:.0f}%")
+        raise ValueError(f"{kp_path}: no person (neck and shoulders) in "
+                         f"{100 * (1 - person.mean()):.0f}% of the frames; need one in at "
+                         f"least {100 * MIN_PERSON:.0f}%")
     n_out = int(min(kp_s, audio_s) * FPS)
     kp15 = fill_gaps(resample(kp, fps, n_out))
     drop = outlier_frames(kp15)
     clips = split_clips(~drop)
     if not any(s == "train" for s, _ in clips):
         raise ValueError(f"{kp_path}: too little usable footage for a training clip: need "
-                         f"64 clean consecutive frames (4.3 s) before the last "
-                         f"{2 * max(SPLIT_SHARE, CLIP_FRAMES / max(n_out, 1)):.0%} kept for dev/test")
+                         f"{CLIP_FRAMES} clean consecutive frames (4.3 s) besides the "
+                         f"{2 * CLIP_FRAMES}+ frames at the end kept for dev and test")
     speaker_dir = Path(out_dir) / speaker
     check_target(speaker_dir, overwrite)
     pose = channels_first(kp15)

@@ -1,4 +1,4 @@
-"""The synthetic speaker: gestures as a procedural function of the audio plus a hidden per-clip style."""
+"""The synthetic speaker: gestures as a procedural function of the audio plus a hidden style."""
 
 from __future__ import annotations
 
