@@ -173,6 +173,18 @@ def main(argv=None) -> None:
           f"< {GOALS['cold_json']} s |")
     print(f"| `gesturegen synth` 24 s -> MP4 1280x720 (int8 bundle) | {mp4:.2f} s | "
           f"< {GOALS['mp4_24s']} s |")
+    batch_dir = a.work / "batch_in"
+    batch_dir.mkdir(exist_ok=True)
+    for k in range(8):
+        sf.write(batch_dir / f"clip{k}.wav", speechlike(12.0, seed=100 + k), SR)
+    walls = {}
+    for jobs in (1, 2):
+        out = a.work / f"batch_out{jobs}"
+        walls[jobs] = cold([sys.executable, "-m", "gesturegen", "batch", str(batch_dir), "-o",
+                            str(out), "--jobs", str(jobs), "--overwrite", "--model",
+                            str(bundles["int8"])], 1)
+    print(f"| `gesturegen batch` 8 x 12 s -> JSON, --jobs 1 / --jobs 2 | {walls[1]:.2f} s / "
+          f"{walls[2]:.2f} s ({walls[1] / walls[2]:.2f}x) | >= 1.7x |")
     if not a.skip_hour:
         for ext, kind in ((".npz", "int8"), (".npz", "none"), (".json", "int8")):
             frames, rss, wall = hour_rss(bundles[kind], a.work, a.hour_minutes, ext)

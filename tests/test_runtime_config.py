@@ -83,3 +83,16 @@ def test_load_model_errors_say_what_is_wrong(tmp_path):
     empty.mkdir()
     with pytest.raises(ValueError, match="not a model bundle"):
         load_model(empty)
+
+
+def test_model_card_lists_the_facts():
+    from gesturegen.config import model_card
+
+    cfg = _cfg(name="card", training={"recipe": "sdt-bp", "steps": 5000, "nested": {"x": 1}},
+               metrics={"FTD": 12.345678}, export={"parity": {"max_abs_diff": [1e-6, 3e-5]}})
+    text = model_card(cfg, {"generator.onnx": 2_000_000, "model.json": 9000})
+    assert text.startswith("# Model card: card")
+    for needle in ("| training: steps | 5000 |", "| metric: FTD | 12.35 |", "2.0 MB",
+                   "max abs diff 3.0e-05", "generator.onnx, model.json"):
+        assert needle in text
+    assert "nested" not in text

@@ -18,6 +18,7 @@ MODELS_DIR = Path(__file__).parent / "models"  # bundled models, one folder each
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
+CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "plan_windows", "crossfade_into"]
 
@@ -32,11 +33,11 @@ def bundled_models() -> list[str]:
 def resolve_model_dir(name_or_dir) -> Path:
     """A bundled name or a folder -> the bundle folder; ValueError listing known names."""
     text = os.fspath(name_or_dir)
+    if os.sep not in text and "/" not in text and (MODELS_DIR / text / CONFIG_FILE).is_file():
+        return (MODELS_DIR / text).resolve()  # a bundled name wins over a same-named folder
     path = Path(text).expanduser()
     if path.is_dir():
         return path.resolve()
-    if os.sep not in text and "/" not in text and (MODELS_DIR / text).is_dir():
-        return (MODELS_DIR / text).resolve()
     known = ", ".join(bundled_models()) or "none installed"
     raise ValueError(f"model {text!r} is neither a bundled model name (known: {known}) "
                      f"nor a model folder")
@@ -317,12 +318,17 @@ class Model:
         vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
                                               template_from)
         poses = self.generate(wave, vector, progress=progress)
+        duration = round(len(wave) / audio.SAMPLE_RATE, 4)
+        del wave  # an hour of audio is 230 MB: free it before the keypoints are made
         canvas = tuple(size) if size is not None else self.config.canvas
-        keypoints = model_space_to_keypoints(poses, self.config, canvas)
+        keypoints = np.empty((len(poses), 137, 3), dtype=np.float32)
+        for s in range(0, len(poses), CONVERT_FRAMES):  # chunks bound the temporaries
+            keypoints[s:s + CONVERT_FRAMES] = model_space_to_keypoints(
+                poses[s:s + CONVERT_FRAMES], self.config, canvas)
         meta = {
             "fps": float(self.config.fps),
             "canvas": {"width": int(canvas[0]), "height": int(canvas[1])},
-            "audio": {"file": file_name, "duration": round(len(wave) / audio.SAMPLE_RATE, 4),
+            "audio": {"file": file_name, "duration": duration,
                       "sample_rate": audio.SAMPLE_RATE},
             "model": {"name": self.name, "sha256": self.sha256},
             "template": tmeta,
@@ -345,7 +351,7 @@ def model_space_to_keypoints(poses: np.ndarray, cfg: ModelConfig, canvas=None) -
         anchor = np.asarray(canvas, np.float32) / 2 + (anchor - centre_old) * k
         rel = rel * np.float32(k)
     pose = skeleton.to_absolute(rel.astype(np.float32), anchor)
-    return skeleton.frames_major(pose).astype(np.float32)
+    return skeleton.frames_major(pose).astype(np.float32, copy=False)
 
 
 def _shoulder_width(xy: np.ndarray) -> np.ndarray:
