@@ -426,6 +426,9 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
         anchor=default_anchor(to_global(mean) if hier else mean, scale),
         template_kind=kind, template_dim=int(config["template"]["dim"]) if kind != "none" else 0,
         preset=config.get("preset", "sdt"), norm=config.get("norm", "IN*"),
+        description=f"{config.get('recipe')} generator (preset {config.get('preset')}) "
+                    f"trained on speaker {training.get('speaker')}, "
+                    f"{training.get('num_train_clips')} clips, {training.get('steps')} steps",
         training=training, metrics=metrics)
 
 
