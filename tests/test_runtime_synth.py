@@ -212,3 +212,21 @@ print("ok")
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_template_from_a_foreign_clip_with_missing_points(model):
+    kp, _ = model.synthesize(_wave(16000 * 5), template_index=1)
+    foreign = kp.copy()
+    foreign[..., :2] = (foreign[..., :2] - 640) * 2.5 + 900  # bigger person, elsewhere
+    foreign[::3, 95:116] = 0  # left hand lost every third frame
+    foreign[5, skeleton.NECK] = 0  # a frame without a neck
+    foreign[7, 30, :2] = 1e5  # a wild detection
+    z = keypoints_to_model_space(foreign, model.config)
+    assert np.all(np.isfinite(z)) and np.abs(z).max() <= 8
+    assert np.all(z[5] == 0) and np.all(z[::3, :, 79:100] == 0)
+    same = keypoints_to_model_space(kp, model.config)
+    ok = np.ones(len(kp), bool)
+    ok[::3] = ok[5] = ok[7] = False
+    assert np.allclose(z[ok], same[ok], atol=1e-2)  # rescaled by the shoulder width
+    vec, meta = model.resolve_template(template_from=foreign)
+    assert np.all(np.isfinite(vec)) and meta["example_frames"] == len(kp)

@@ -18,6 +18,7 @@ MODELS_DIR = Path(__file__).parent / "models"  # bundled models, one folder each
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
+EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "plan_windows", "crossfade_into"]
@@ -364,7 +365,8 @@ def keypoints_to_model_space(keypoints: np.ndarray, cfg: ModelConfig) -> np.ndar
 
     The clip is rescaled so its median shoulder width matches the model's mean pose (so a clip
     of any size and framing works). Points with c = 0 (and a part whose root is missing) are
-    set to 0, the mean, as the encoder has no notion of missing points.
+    set to 0, the mean, as the encoder has no notion of missing points; values are clipped
+    to +-8 std so one wrong detection cannot dominate.
     """
     pose = skeleton.channels_first(np.asarray(keypoints, dtype=np.float32))
     rel, _ = skeleton.to_relative(pose)
@@ -388,7 +390,8 @@ def keypoints_to_model_space(keypoints: np.ndarray, cfg: ModelConfig) -> np.ndar
         conf[:, skeleton.HAND_RIGHT_121] &= conf[:, [skeleton.HAND_ROOT_RIGHT]]
     norm = skeleton.normalize(xy, cfg.mean, cfg.std)
     norm[~np.repeat(conf[:, None, :], 2, axis=1)] = 0.0
-    return norm
+    # A wrong detection can sit hundreds of std away; keep it from dominating the template.
+    return np.clip(norm, -EXAMPLE_CLIP_STD, EXAMPLE_CLIP_STD)
 
 
 @lru_cache(maxsize=4)
