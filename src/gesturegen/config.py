@@ -44,7 +44,7 @@ class MelConfig:
 class WindowConfig:
     """How long audio is cut: windows of `seconds`, consecutive ones overlapping by `overlap`."""
 
-    seconds: float = 20.0  # s per window; about 1.3 GFLOP/s of audio at paper size
+    seconds: float = 30.0  # s per window: the reference demo's 24 s runs in one pass
     overlap: float = 2.0  # s shared by neighbours, cross-faded linearly
     min_frames: int = CLIP_FRAMES  # shorter audio is padded with silence to this many frames
 
