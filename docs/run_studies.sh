@@ -8,7 +8,9 @@ cd "$(dirname "$0")/.."
 DATA=${1:-scratch/studies/data/synth}
 WORK=${2:-scratch/studies}
 PRESET=${PRESET:-tiny}
-STEPS=${STEPS:-400}  # short CPU runs: 400 steps x batch 16 = 10 epochs of 640 clips
+STEPS=${STEPS:-1000}  # short CPU runs: 1000 steps x batch 16 = 25 epochs of 640 clips
+# One torch thread: on a shared 2-core box two threads ran a step ~15x slower (oversubscribed).
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 CLIPS=${CLIPS:-800}
 
 if [ ! -f "$DATA/processed_137.csv" ]; then
