@@ -18,5 +18,10 @@ if [ ! -f "$DATA/processed_137.csv" ]; then
   gesturegen dataset synth -o "$(dirname "$DATA")" --speaker "$(basename "$DATA")" \
     --clips "$CLIPS" --seed 0
 fi
-python docs/studies.py train export evaluate probe curves --data "$DATA" --work "$WORK" \
+python docs/studies.py train export evaluate probe --data "$DATA" --work "$WORK" \
   --preset "$PRESET" --steps "$STEPS" --batch-size 16 --lr 5e-4 --max-clips "${MAX_CLIPS:-120}" --samples "${SAMPLES:-2}"
+python docs/studies.py curves --data "$DATA" --work "$WORK" --png docs/loss_curves.png
+gesturegen templates "$WORK/bundles/clip-vae" --plot docs/templates_vae.png --data "$DATA" \
+  --decode docs/decode_vae.png
+gesturegen templates "$WORK/bundles/clip-bp" --plot docs/templates_bp.png --data "$DATA" \
+  --vae "$WORK/bundles/clip-vae"

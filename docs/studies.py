@@ -34,9 +34,9 @@ STUDY_B = ["bn-global", "in-global", "instar-global", "none"]  # norm + represen
 EXTRACTOR = "clip-vae"  # its bundle carries the template VAE: FTD's one extractor
 
 
-def sh(*cmd, log=None):
+def sh(*cmd):
     print("+", " ".join(map(str, cmd)), flush=True)
-    subprocess.run([str(c) for c in cmd], check=True, stdout=log, stderr=subprocess.STDOUT if log else None)
+    subprocess.run([str(c) for c in cmd], check=True)
 
 
 def train(args):

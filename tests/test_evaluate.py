@@ -90,7 +90,8 @@ def write_vae(folder):
         [_init("ax1", np.array([1], np.int64)), _init("tenth", np.float32(0.1)),
          _init("W", rng.normal(0, 0.1, (242, DIM)).astype(np.float32))])
     _save(enc, folder / "template_encoder.onnx")
-    ramp = np.linspace(-1, 1, 64, dtype=np.float32)[None, :, None, None] * np.ones((1, 64, 2, 121), np.float32)
+    ramp = np.linspace(-1, 1, 64, dtype=np.float32)[None, :, None, None]
+    ramp = ramp * np.ones((1, 64, 2, 121), np.float32)
     dec_nodes = [helper.make_node("MatMul", ["code", "W2"], ["flat"]),
                  helper.make_node("Reshape", ["flat", "shp"], ["one"]),
                  helper.make_node("Mul", ["one", "ramp"], ["poses"])]

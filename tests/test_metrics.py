@@ -143,7 +143,8 @@ def test_local_minima_match_scipy_argrelextrema():
     signal = pytest.importorskip("scipy.signal")
     v = np.random.default_rng(3).normal(size=200)
     for order in (1, 3):
-        assert np.array_equal(M._local_minima(v, order), signal.argrelextrema(v, np.less, order=order)[0])
+        ref = signal.argrelextrema(v, np.less, order=order)[0]
+        assert np.array_equal(M._local_minima(v, order), ref)
 
 
 def swaying(frames=64):

@@ -68,7 +68,8 @@ def _export_run(run_dir: Path, workdir) -> Path:
         from gesturegen.train import export as export_mod  # lazily: torch only for runs
     except ImportError as e:
         raise RuntimeError(f"{run_dir}: evaluating a training run needs gesturegen[train] "
-                           f"(torch); export it with `gesturegen export` and pass the bundle") from e
+                           f"(torch); export it with `gesturegen export` and pass the "
+                           f"bundle") from e
     out = Path(workdir or tempfile.mkdtemp(prefix="gg-eval-")) / run_dir.name
     fn = getattr(export_mod, "export_run", None) or getattr(export_mod, "export")
     fn(run_dir, out)
@@ -166,7 +167,8 @@ def _data_scale(data_dir: Path) -> dict:
     try:
         from gesturegen.data.stats import load_stats
 
-        return {"scale_factor": float(load_stats(data_dir)["scale_factor"]), "scale_source": "stats.json"}
+        return {"scale_factor": float(load_stats(data_dir)["scale_factor"]),
+                "scale_source": "stats.json"}
     except (ValueError, OSError, KeyError, ImportError):
         return {"scale_factor": None, "scale_source": "model"}
 
@@ -342,7 +344,8 @@ def format_table(result: dict) -> str:
     """The paper-style table: one row per model plus the ground truth."""
     header = ["model"] + [h for _, h, _ in COLUMNS]
     lines = [[r["model"]] + [_fmt(r.get(k), f) for k, _, f in COLUMNS] for r in result["rows"]]
-    lines.append(["(ground truth)"] + [_fmt(result["ground_truth"].get(k), f) for k, _, f in COLUMNS])
+    truth = result["ground_truth"]
+    lines.append(["(ground truth)"] + [_fmt(truth.get(k), f) for k, _, f in COLUMNS])
     widths = [max(len(x[c]) for x in [header] + lines) for c in range(len(header))]
     fmt_line = lambda cells: "  ".join(  # noqa: E731
         c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))

@@ -1,4 +1,4 @@
-"""Gesture metrics in numpy: the paper's L2, lip-sync error and FTD, and the field's BC, L1div, diversity, jitter.
+"""Gesture metrics in numpy: paper (L2, E_lip, FTD) and field (BC, L1div, diversity, jitter)."""
 
 Keypoint arrays may come in any of the project's layouts: frames-major ``(..., F, P, C)``
 (points then channels, the runtime form) or channel-first ``(..., F, C, P)`` (the data-pack
@@ -114,8 +114,8 @@ def frechet_distance(mu1, sigma1, mu2, sigma2) -> float:
     complex round-off of a general matrix square root (scipy.linalg.sqrtm in the reference's
     ``core/utils/fgd.py``). Source: Heusel et al. 2017 (FID); SDT's FTD uses it on VAE codes.
     """
-    mu1, mu2 = np.atleast_1d(np.asarray(mu1, np.float64)), np.atleast_1d(np.asarray(mu2, np.float64))
-    s1, s2 = np.atleast_2d(np.asarray(sigma1, np.float64)), np.atleast_2d(np.asarray(sigma2, np.float64))
+    mu1, mu2 = (np.atleast_1d(np.asarray(m, np.float64)) for m in (mu1, mu2))
+    s1, s2 = (np.atleast_2d(np.asarray(s, np.float64)) for s in (sigma1, sigma2))
     d = mu1.shape[0]
     if mu1.shape != (d,) or mu2.shape != (d,) or s1.shape != (d, d) or s2.shape != (d, d):
         raise ValueError(
@@ -136,7 +136,8 @@ def frechet_from_samples(x, y) -> float:
     """
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
     if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1]:
-        raise ValueError(f"frechet_from_samples: expected (N, D) and (M, D), got {x.shape}, {y.shape}")
+        raise ValueError(f"frechet_from_samples: expected (N, D) and (M, D), got {x.shape}, "
+                         f"{y.shape}")
     if len(x) < 2 or len(y) < 2:
         raise ValueError(
             f"frechet_from_samples: need at least 2 samples per set for a covariance, got "
@@ -217,7 +218,8 @@ def _joint_speed(kp, fps: float) -> np.ndarray:
     """(F, J) speed in px/s of the BC joints (np.gradient: central differences inside)."""
     a = landmarks(kp)[..., BC_JOINTS_121, :]
     if a.ndim != 3 or a.shape[0] < 3:
-        raise ValueError(f"beat consistency needs one clip of at least 3 frames, got {a.shape[:-2]}")
+        raise ValueError(f"beat consistency needs one clip of at least 3 frames, got "
+                         f"{a.shape[:-2]}")
     return np.linalg.norm(np.gradient(a, axis=0), axis=-1) * fps
 
 

@@ -215,7 +215,8 @@ def line_plot(series: dict, out_png, title: str = "", xlabel: str = "", ylabel: 
     w, h = size
     left, right, top, bottom = 80, 20, 50, 50
     img = np.full((h, w, 3), 255, np.uint8)
-    data = {k: (np.asarray(x, np.float64), np.asarray(y, np.float64)) for k, (x, y) in series.items()}
+    data = {k: (np.asarray(x, np.float64), np.asarray(y, np.float64))
+            for k, (x, y) in series.items()}
     data = {k: (x, np.log10(np.maximum(y, 1e-12)) if log_y else y) for k, (x, y) in data.items()
             if len(x) > 1}
     if not data:
@@ -224,8 +225,10 @@ def line_plot(series: dict, out_png, title: str = "", xlabel: str = "", ylabel: 
     ys = np.concatenate([y for _, y in data.values()])
     (x0, x1), (y0, y1) = (xs.min(), xs.max()), (ys.min(), ys.max())
     y0, y1 = y0 - 0.03 * (y1 - y0 + 1e-12), y1 + 0.03 * (y1 - y0 + 1e-12)
-    px = lambda x, y: np.stack([left + (x - x0) / (x1 - x0 + 1e-12) * (w - left - right),  # noqa: E731
-                                top + (y1 - y) / (y1 - y0) * (h - top - bottom)], 1)
+    def px(x, y):
+        return np.stack([left + (x - x0) / (x1 - x0 + 1e-12) * (w - left - right),
+                         top + (y1 - y) / (y1 - y0) * (h - top - bottom)], 1)
+
     cv2.rectangle(img, (left, top), (w - right, h - bottom), (120, 120, 120), 1)
     for frac in np.linspace(0, 1, 5):  # y ticks
         yv = y0 + frac * (y1 - y0)

@@ -1,4 +1,4 @@
-"""`gesturegen evaluate` (the metrics table) and `gesturegen templates` (template-space pictures)."""
+"""`gesturegen evaluate` (the metrics table) and `gesturegen templates` (template-space plots)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ SPLITS = ["train", "dev", "val", "test"]
               help="JSON results; a CSV of the table is written beside it.")
 @click.pass_context
 def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mode, seed, output):
-    """Score models on a speaker's clips: L2, E_lip, FTD (paper) and BC, L1div, diversity, jitter."""
+    """Score models on a speaker's clips: L2, E_lip, FTD (paper), BC, L1div, diversity, jitter."""
     from gesturegen.evaluate import evaluate as run_evaluation
     from gesturegen.evaluate import format_table, write_results
 
