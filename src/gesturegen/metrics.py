@@ -1,4 +1,4 @@
-"""Gesture metrics in numpy: paper (L2, E_lip, FTD) and field (BC, L1div, diversity, jitter)."""
+"""Gesture metrics in numpy: paper (L2, E_lip, FTD) and field (BC, L1div, diversity, jitter).
 
 Keypoint arrays may come in any of the project's layouts: frames-major ``(..., F, P, C)``
 (points then channels, the runtime form) or channel-first ``(..., F, C, P)`` (the data-pack
