@@ -52,6 +52,9 @@ def session_options(threads: int | None):
     opts.intra_op_num_threads = int(threads) if threads else (os.cpu_count() or 1)
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    # Memory patterns are planned per input shape; windows of changing length then pile up
+    # blocks (~120 MB more at 30 s paper size) for no measurable speed-up.
+    opts.enable_mem_pattern = False
     opts.log_severity_level = 3  # errors only: the graph warnings mean nothing to a user
     return opts
 
