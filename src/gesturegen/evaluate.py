@@ -159,7 +159,7 @@ def load_clips(data_dir, split: str = "test", max_clips: int | None = DEFAULT_MA
         names.append(str(item.get("pose_fn", i)))
     info = {"dir": str(data_dir), "speaker": getattr(ds, "speaker", data_dir.name),
             "split": split, "available_clips": n, "num_clips": len(indices),
-            "skipped": len(getattr(ds, "skipped", []) or []), **scale}
+            "skipped": int(getattr(ds, "skipped", 0)), **scale}
     return np.stack(rel).astype(np.float64), audio, info
 
 
