@@ -41,6 +41,8 @@ def sh(*cmd):
 
 def train(args):
     for name, (recipe, extra) in RUNS.items():
+        if name not in args.runs:
+            continue
         out = args.work / "runs" / name
         if (out / "checkpoints" / "last.pt").exists():
             continue
@@ -60,7 +62,7 @@ def export(args):
 
     ex.PARITY_TOL = PARITY_TOL
     for name in RUNS:
-        if name in ("vae", "frame-bp"):  # no generator / frame-wise templates: no bundle
+        if name in ("vae", "frame-bp") or name not in args.runs:  # no generator: no bundle
             continue
         out = args.work / "bundles" / name
         if (out / "model.json").exists():
@@ -78,10 +80,10 @@ def export(args):
 def evaluate(args):
     from gesturegen import evaluate as ev
 
-    vae = args.work / "bundles" / EXTRACTOR
+    vae = args.extractor or args.work / "bundles" / EXTRACTOR
     for study, names in (("a", STUDY_A), ("b", STUDY_B)):
         path = args.work / f"results_{study}.json"
-        if path.exists():
+        if path.exists() or study not in args.studies:
             continue
         bundled = [n for n in names if (args.work / "bundles" / n / "model.json").exists()]
         res = ev.evaluate([str(args.work / "bundles" / n) for n in bundled], args.data,
@@ -207,7 +209,13 @@ def main(argv=None):
     p.add_argument("--max-clips", type=int, default=120)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--png", type=Path, default=None, help="where `curves` writes its PNG")
+    p.add_argument("--runs", default=",".join(RUNS), help="comma-separated subset of runs")
+    p.add_argument("--studies", default="a,b", help="which tables `evaluate` makes")
+    p.add_argument("--extractor", type=Path, default=None,
+                   help="FTD extractor bundle [default: WORK/bundles/clip-vae]; give the seed-0 "
+                        "one to compare another seed's runs on the same scale")
     args = p.parse_args(argv)
+    args.runs, args.studies = args.runs.split(","), args.studies.split(",")
     args.work.mkdir(parents=True, exist_ok=True)
     for stage in STAGES if "all" in args.stages else args.stages:
         STAGES[stage](args)
