@@ -15,6 +15,7 @@ import numpy as np
 
 NUM_KEYPOINTS = 137  # BODY_25 + face 70 + left hand 21 + right hand 21
 DEFAULT_FPS = 15.0  # frames/s assumed where a file does not say (OpenPose folders)
+JSON_CHUNK_FRAMES = 900  # frames turned into Python lists at a time (1 min at 15 fps)
 XY_DECIMALS = 2  # pixel coordinates in JSON: 0.01 px is far below what anyone can see
 C_DECIMALS = 3  # confidences in JSON
 JSON_FORMAT = "gesturegen-keypoints"
@@ -161,9 +162,12 @@ def _write_json(path: Path, kp: np.ndarray, meta: dict | None) -> None:
     head = json.dumps(_meta_header(meta, len(kp)), default=_plain)
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         fh.write(head[:-1] + ',\n "frames": [\n')
-        # One frame per line: small, and still readable and diffable.
-        for i, frame in enumerate(_rounded(kp).tolist()):
-            fh.write(("," if i else "") + json.dumps(frame, separators=(",", ":")) + "\n")
+        # One frame per line: small, and still readable and diffable. Frames become Python
+        # lists a chunk at a time, so an hour of keypoints never exists as one nested list.
+        for start in range(0, len(kp), JSON_CHUNK_FRAMES):
+            chunk = _rounded(kp[start:start + JSON_CHUNK_FRAMES]).tolist()
+            for i, frame in enumerate(chunk, start):
+                fh.write(("," if i else "") + json.dumps(frame, separators=(",", ":")) + "\n")
         fh.write("]}\n")
 
 
