@@ -61,12 +61,12 @@ def _panel(groups, title: str, axis_names) -> np.ndarray:
         for x, y in to_px(points):
             cv2.circle(layer, (int(round(x)), int(round(y))), POINT_RADIUS, color, -1, cv2.LINE_AA)
         img = cv2.addWeighted(layer, ALPHA, img, 1 - ALPHA, 0)
-    cv2.putText(img, title, (x0, y0 - 28), FONT, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (x0, y0 - 48), FONT, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, axis_names[0], (x0 + box // 2 - 40, y0 + box + 22), FONT, 0.45,
                 (60, 60, 60), 1, cv2.LINE_AA)
     cv2.putText(img, axis_names[1], (x0 - 10, y0 - 8), FONT, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
-    for i, (points, color, label) in enumerate(groups):
-        y = y0 + 18 + 20 * i
+    for i, (points, color, label) in enumerate(groups):  # legend above the box, clear of data
+        y = y0 - 30 + 16 * i
         cv2.circle(img, (x0 + box - 150, y - 4), 5, color, -1, cv2.LINE_AA)
         cv2.putText(img, f"{label} ({len(points)})", (x0 + box - 140, y), FONT, 0.45,
                     (0, 0, 0), 1, cv2.LINE_AA)
