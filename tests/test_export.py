@@ -123,3 +123,22 @@ def test_quantized_worse_than_a_pixel_is_refused_without_force(tiny_copy, monkey
     with pytest.raises(ValueError, match="--force"):
         ex.quantize_in_place(folder / "generator.onnx", cfg, "bf16", force=False)
     assert (folder / "generator.onnx").read_bytes() == before
+
+
+def test_export_refuses_a_vae_that_sees_poses_differently(tmp_path):
+    from gesturegen.train import build_template_vae
+
+    gen_run = _run(tmp_path)
+    vae_run = tmp_path / "run-vae"
+    vae_run.mkdir()
+    vae = build_template_vae("tiny", code_dim=DIM)
+    config = json.loads(Path(runs.config_path(gen_run)).read_text())
+    config.update(recipe="vae", hierarchical=False, norm="BN",
+                  model={"kind": "vae", "preset": "tiny", "norm": "BN", "template_dim": DIM,
+                         "num_parameters": 1})
+    runs.write_json(runs.config_path(vae_run), config)
+    runs.save_checkpoint(vae_run, {"model": vae.state_dict(), "templates": torch.randn(6, DIM)}, 5)
+    out = tmp_path / "bundle"
+    res = CliRunner().invoke(main, ["export", str(gen_run), "--vae", str(vae_run), "-o", str(out)])
+    assert res.exit_code == 1 and "another form" in res.output
+    assert not out.exists()

@@ -453,6 +453,12 @@ def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bo
         if kind != "none" and vae.code_dim != model.template_dim:
             raise ValueError(f"--vae {vae_run}: code dim {vae.code_dim} differs from the "
                              f"generator's template dim {model.template_dim}")
+        # model.json holds one pose form and one set of statistics for every graph in it.
+        if (bool(vcfg.get("hierarchical", True)) != bool(config.get("hierarchical", True))
+                or vcfg.get("stats") != config.get("stats")):
+            raise ValueError(f"--vae {vae_run}: sees poses in another form or with other "
+                             f"speaker statistics than {run_dir}; train both on the same "
+                             f"dataset with the same --global-pose setting")
     if kind == "vae" and vae is None:
         raise ValueError(f"{run_dir}: an sdt-vae run without its VAE; give it with --vae RUN")
     training, run_metrics = _run_summary(run_dir, config, extras)
