@@ -30,6 +30,10 @@ PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs
 QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
 PARITY_SECONDS = (4.3, 9.71, 24.0)  # s of random audio; 9.71 s is not a multiple of 160 samples
 EXPORT_FRAMES = 64  # frames of the example input the graph is traced with
+# Shortest num_frames the graph is exported for: the runtime pads shorter audio to a 64-frame
+# clip, and promising torch.export as much lets it prove every UNet level (down to F / 32)
+# is longer than 1, which instance norm over time (--norm IN) needs.
+MIN_GRAPH_FRAMES = 64
 
 log = logging.getLogger("gesturegen.export")
 
@@ -44,7 +48,7 @@ class GeneratorGraph(nn.Module):
 
     def forward(self, mel, template, num_frames):
         n = num_frames.reshape(-1)[0].item()
-        torch._check(n >= 1)  # tells torch.export the size is a valid length
+        torch._check(n >= MIN_GRAPH_FRAMES)  # a valid length for every UNet level and norm
         return self.generator(mel, n, template if self.has_template else None)
 
 
@@ -57,7 +61,7 @@ class GeneratorGraphNoTemplate(nn.Module):
 
     def forward(self, mel, num_frames):
         n = num_frames.reshape(-1)[0].item()
-        torch._check(n >= 1)
+        torch._check(n >= MIN_GRAPH_FRAMES)
         return self.generator(mel, n, None)
 
 
