@@ -15,7 +15,7 @@ from gesturegen.cli import main  # noqa: E402
 from gesturegen.config import ModelConfig  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
 from gesturegen.train import build_generator, runs  # noqa: E402
-from gesturegen.train import export as ex  # noqa: E402
+from gesturegen.train import quantize  # noqa: E402
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 DIM = 8
@@ -107,7 +107,7 @@ def tiny_copy(tmp_path):
 def test_quantized_generator_is_measured_in_pixels(tiny_copy, kind):
     folder, cfg = tiny_copy
     size = (folder / "generator.onnx").stat().st_size
-    q = ex.quantize_in_place(folder / "generator.onnx", cfg, kind, force=True)
+    q = quantize.quantize_in_place(folder / "generator.onnx", cfg, kind, force=True)
     assert q["kind"] == kind and np.isfinite(q["mean_px"]) and q["max_px"] >= q["mean_px"]
     assert not (folder / "generator_fp32.onnx").exists()
     if kind == "bf16":
@@ -119,9 +119,9 @@ def test_quantized_generator_is_measured_in_pixels(tiny_copy, kind):
 def test_quantized_worse_than_a_pixel_is_refused_without_force(tiny_copy, monkeypatch):
     folder, cfg = tiny_copy
     before = (folder / "generator.onnx").read_bytes()
-    monkeypatch.setattr(ex, "QUANT_MAX_PX", 0.0)
+    monkeypatch.setattr(quantize, "QUANT_MAX_PX", 0.0)
     with pytest.raises(ValueError, match="--force"):
-        ex.quantize_in_place(folder / "generator.onnx", cfg, "bf16", force=False)
+        quantize.quantize_in_place(folder / "generator.onnx", cfg, "bf16", force=False)
     assert (folder / "generator.onnx").read_bytes() == before
 
 

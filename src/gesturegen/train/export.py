@@ -1,4 +1,4 @@
-"""Torch -> model bundle: ONNX export (dynamo, opset 18), parity check, quantization, model.json.
+"""Torch -> model bundle: ONNX export (dynamo, opset 18), parity check, model.json.
 
 The generator graph takes `num_frames` as an int64 (1,) tensor: inside the graph it becomes a
 symbolic int (`.item()` under torch.export) that sizes the audio encoder's bilinear resize to
@@ -27,7 +27,6 @@ from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATO
 
 OPSET = 18
 PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
-QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
 PARITY_SECONDS = (4.3, 9.71, 24.0)  # s of random audio; 9.71 s is not a multiple of 160 samples
 EXPORT_FRAMES = 64  # frames of the example input the graph is traced with
 # Shortest num_frames the graph is exported for: the runtime pads shorter audio to a 64-frame
@@ -81,7 +80,7 @@ def _example_mel(frames: int = EXPORT_FRAMES, seed: int = 0) -> torch.Tensor:
 
 
 @contextlib.contextmanager
-def _quiet():
+def quiet():
     """Silence the exporter's and quantizer's warnings and progress lines for one call."""
     loggers = [logging.getLogger(), logging.getLogger("torch")]
     levels = [lg.level for lg in loggers]
@@ -97,7 +96,7 @@ def _quiet():
 
 
 def _onnx_export(module, args, path, input_names, output_names, dynamic_shapes) -> None:
-    with _quiet():
+    with quiet():
         torch.onnx.export(module, args, str(path), dynamo=True, opset_version=OPSET,
                           external_data=False, input_names=input_names,
                           output_names=output_names, dynamic_shapes=dynamic_shapes,
@@ -147,11 +146,9 @@ def export_vae(vae: nn.Module, folder, decoder: bool = True) -> None:
                  {"code": {0: batch}})
 
 
-def _feeds(seconds: float, dim: int, seed: int) -> dict:
-    rng = np.random.default_rng(seed)
-    n = int(round(seconds * audio.SAMPLE_RATE))
-    frames = audio.num_frames(n)
-    wave = (rng.standard_normal(n) * 0.1).astype(np.float32)
+def generator_feeds(wave: np.ndarray, dim: int, rng) -> dict:
+    """onnxruntime inputs for a wave, cropped to whole frames as the runtime does."""
+    frames = audio.num_frames(len(wave))
     feeds = {"mel": audio.mel_spectrogram(wave[:frames * audio.SAMPLE_RATE // audio.FPS])[None],
              "num_frames": np.array([frames], dtype=np.int64)}
     if dim:
@@ -159,7 +156,14 @@ def _feeds(seconds: float, dim: int, seed: int) -> dict:
     return feeds
 
 
-def _session(path):
+def random_feeds(seconds: float, dim: int, seed: int) -> dict:
+    """Feeds of white noise `seconds` long (parity checks)."""
+    rng = np.random.default_rng(seed)
+    wave = (rng.standard_normal(int(round(seconds * audio.SAMPLE_RATE))) * 0.1).astype(np.float32)
+    return generator_feeds(wave, dim, rng)
+
+
+def session(path):
     from gesturegen.runtime import session_options
     import onnxruntime as ort
 
@@ -169,11 +173,11 @@ def _session(path):
 
 def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> dict:
     """Run torch and onnxruntime on random audio of each length; max abs diff per length."""
-    sess = _session(onnx_path)
+    sess = session(onnx_path)
     dim = int(getattr(generator, "template_dim", 0))
     out = {"seconds": list(seconds), "max_abs_diff": [], "frames": []}
     for i, s in enumerate(seconds):
-        feeds = _feeds(s, dim, seed + i)
+        feeds = random_feeds(s, dim, seed + i)
         got = sess.run(["poses"], feeds)[0]
         with torch.no_grad():
             tpl = torch.from_numpy(feeds["template"]) if dim else None
@@ -191,123 +195,15 @@ def vae_parity(vae: nn.Module, folder, seed=0) -> float:
     """Max abs difference of encoder mu (and decoder poses when exported), ORT vs torch."""
     rng = np.random.default_rng(seed)
     poses = rng.standard_normal((3, EXPORT_FRAMES, 2, 121)).astype(np.float32)
-    mu = _session(Path(folder) / ENCODER_FILE).run(["mu"], {"poses": poses})[0]
+    mu = session(Path(folder) / ENCODER_FILE).run(["mu"], {"poses": poses})[0]
     with torch.no_grad():
         worst = float(np.abs(mu - vae.encoder(torch.from_numpy(poses))[0].numpy()).max())
         if (Path(folder) / DECODER_FILE).is_file():
             code = rng.standard_normal((3, vae.code_dim)).astype(np.float32)
-            got = _session(Path(folder) / DECODER_FILE).run(["poses"], {"code": code})[0]
+            got = session(Path(folder) / DECODER_FILE).run(["poses"], {"code": code})[0]
             ref = vae.decoder(torch.from_numpy(code)).numpy()
             worst = max(worst, float(np.abs(got - ref).max()))
     return worst
-
-
-def pixel_difference(cfg: ModelConfig, onnx_a, onnx_b, seconds=PARITY_SECONDS, seed=0) -> dict:
-    """Mean and max keypoint distance (px at the model's canvas, 720p) between two graphs."""
-    from gesturegen.runtime import model_space_to_keypoints
-
-    sa, sb = _session(onnx_a), _session(onnx_b)
-    dim = cfg.template_dim if cfg.template_kind != "none" else 0
-    dists = []
-    for i, s in enumerate(seconds):
-        feeds = _feeds(s, dim, seed + 100 + i)
-        ka = model_space_to_keypoints(sa.run(["poses"], feeds)[0][0], cfg)
-        kb = model_space_to_keypoints(sb.run(["poses"], feeds)[0][0], cfg)
-        dists.append(np.linalg.norm(ka[..., :2] - kb[..., :2], axis=-1).ravel())
-    d = np.concatenate(dists)
-    return {"mean_px": float(d.mean()), "max_px": float(d.max()), "p99_px": float(
-        np.percentile(d, 99))}
-
-
-def _speechlike_feeds(cfg: ModelConfig, count: int = 8, seed: int = 1234):
-    """Calibration inputs: noise with a 4 Hz syllable-like envelope, 4.3 s each."""
-    rng = np.random.default_rng(seed)
-    n = audio.CLIP_SAMPLES
-    t = np.arange(n) / audio.SAMPLE_RATE
-    dim = cfg.template_dim if cfg.template_kind != "none" else 0
-    for _ in range(count):
-        env = (0.5 + 0.5 * np.sin(2 * np.pi * rng.uniform(2, 6) * t + rng.uniform(0, 6))) ** 2
-        wave = (rng.standard_normal(n) * rng.uniform(0.02, 0.3) * env).astype(np.float32)
-        frames = audio.num_frames(n)
-        feeds = {"mel": audio.mel_spectrogram(wave[:frames * audio.SAMPLE_RATE // audio.FPS])[None],
-                 "num_frames": np.array([frames], dtype=np.int64)}
-        if dim:
-            feeds["template"] = rng.standard_normal((1, dim)).astype(np.float32)
-        yield feeds
-
-
-def _to_bf16(src, dst) -> None:
-    """Store large float weights as bfloat16 (half the file) with a Cast back to float32;
-    onnxruntime folds the casts at load, so compute stays fp32."""
-    import onnx
-    from onnx import helper, numpy_helper
-
-    model = onnx.load(str(src))
-    graph = model.graph
-    casts, inits = [], []
-    for init in list(graph.initializer):
-        if init.data_type != onnx.TensorProto.FLOAT or int(np.prod(init.dims)) < 1024:
-            continue
-        bits = numpy_helper.to_array(init).astype(np.float32).view(np.uint32)
-        rounded = ((bits + 0x7FFF + ((bits >> 16) & 1)) >> 16).astype(np.uint16)  # nearest-even
-        t = helper.make_tensor(init.name + "_bf16", onnx.TensorProto.BFLOAT16, list(init.dims),
-                               rounded.tobytes(), raw=True)
-        inits.append(t)
-        casts.append(helper.make_node("Cast", [t.name], [init.name], to=onnx.TensorProto.FLOAT))
-        graph.initializer.remove(init)
-    graph.initializer.extend(inits)
-    for node in reversed(casts):
-        graph.node.insert(0, node)
-    onnx.save(model, str(dst))
-
-
-def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
-    """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on
-    speech-like noise, every Conv but the first; bf16: bfloat16 weight storage.
-
-    The first Conv sees the raw power mel, whose range spans decades: uint8 activations there
-    cost ~3x the pixel error of all other layers together, for ~1% of the work."""
-    if kind == "bf16":
-        return _to_bf16(src, dst)
-    if kind != "int8":
-        raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
-    import onnx
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
-                                          quantize_static)
-    from onnxruntime.quantization.shape_inference import quant_pre_process
-
-    class Reader(CalibrationDataReader):
-        def __init__(self):
-            self.it = _speechlike_feeds(cfg)
-
-        def get_next(self):
-            return next(self.it, None)
-
-    pre = Path(dst).with_name("generator_pre.onnx")
-    with _quiet():
-        quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-        convs = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type == "Conv"]
-        quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
-                        per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, nodes_to_quantize=convs[1:])
-    pre.unlink()
-
-
-def quantize_in_place(gen_path: Path, cfg: ModelConfig, kind: str, force: bool) -> dict:
-    """Quantize generator.onnx, measure it against fp32 in pixels; refuse > 1 px mean."""
-    fp32 = gen_path.with_name("generator_fp32.onnx")
-    os.replace(gen_path, fp32)
-    quantize_generator(fp32, gen_path, kind, cfg)
-    q = dict(pixel_difference(cfg, fp32, gen_path), kind=kind)
-    log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", kind, q["mean_px"],
-             q["max_px"], *cfg.canvas)
-    if q["mean_px"] > QUANT_MAX_PX and not force:
-        os.replace(fp32, gen_path)
-        raise ValueError(f"{kind} export is {q['mean_px']:.2f} px off fp32 on average "
-                         f"(limit {QUANT_MAX_PX} px at {cfg.canvas[1]}p); no bundle written. "
-                         f"Use --quantize none, or --force to write it anyway")
-    fp32.unlink()
-    return q
 
 
 def _replace_dir(tmp: Path, out: Path) -> None:
@@ -377,6 +273,8 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
         cfg.num_templates = len(rows)
     cfg.quantize = quantize
     if quantize != "none":
+        from gesturegen.train.quantize import quantize_in_place  # onnxruntime.quantization is slow to import
+
         report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
     cfg.export = report
     cfg.save(tmp / CONFIG_FILE)

@@ -1,0 +1,119 @@
+"""Quantized generators: int8 static QDQ or bf16 weights, measured against fp32 in pixels."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gesturegen import audio
+from gesturegen.config import ModelConfig
+from gesturegen.train.export import PARITY_SECONDS, generator_feeds, quiet, random_feeds, session
+
+QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
+
+log = logging.getLogger("gesturegen.export")
+
+
+def pixel_difference(cfg: ModelConfig, onnx_a, onnx_b, seconds=PARITY_SECONDS, seed=0) -> dict:
+    """Mean and max keypoint distance (px at the model's canvas, 720p) between two graphs."""
+    from gesturegen.runtime import model_space_to_keypoints
+
+    sa, sb = session(onnx_a), session(onnx_b)
+    dim = cfg.template_dim if cfg.template_kind != "none" else 0
+    dists = []
+    for i, s in enumerate(seconds):
+        feeds = random_feeds(s, dim, seed + 100 + i)
+        ka = model_space_to_keypoints(sa.run(["poses"], feeds)[0][0], cfg)
+        kb = model_space_to_keypoints(sb.run(["poses"], feeds)[0][0], cfg)
+        dists.append(np.linalg.norm(ka[..., :2] - kb[..., :2], axis=-1).ravel())
+    d = np.concatenate(dists)
+    return {"mean_px": float(d.mean()), "max_px": float(d.max()), "p99_px": float(
+        np.percentile(d, 99))}
+
+
+def _speechlike_feeds(cfg: ModelConfig, count: int = 8, seed: int = 1234):
+    """Calibration inputs: noise with a 2-6 Hz syllable-like envelope, one clip (4.3 s) each."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(audio.CLIP_SAMPLES) / audio.SAMPLE_RATE
+    dim = cfg.template_dim if cfg.template_kind != "none" else 0
+    for _ in range(count):
+        env = (0.5 + 0.5 * np.sin(2 * np.pi * rng.uniform(2, 6) * t + rng.uniform(0, 6))) ** 2
+        wave = rng.standard_normal(len(t)) * rng.uniform(0.02, 0.3) * env
+        yield generator_feeds(wave.astype(np.float32), dim, rng)
+
+
+def _to_bf16(src, dst) -> None:
+    """Store large float weights as bfloat16 (half the file) with a Cast back to float32;
+    onnxruntime folds the casts at load, so compute stays fp32."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    model = onnx.load(str(src))
+    graph = model.graph
+    casts, inits = [], []
+    for init in list(graph.initializer):
+        if init.data_type != onnx.TensorProto.FLOAT or int(np.prod(init.dims)) < 1024:
+            continue
+        bits = numpy_helper.to_array(init).astype(np.float32).view(np.uint32)
+        rounded = ((bits + 0x7FFF + ((bits >> 16) & 1)) >> 16).astype(np.uint16)  # nearest-even
+        t = helper.make_tensor(init.name + "_bf16", onnx.TensorProto.BFLOAT16, list(init.dims),
+                               rounded.tobytes(), raw=True)
+        inits.append(t)
+        casts.append(helper.make_node("Cast", [t.name], [init.name], to=onnx.TensorProto.FLOAT))
+        graph.initializer.remove(init)
+    graph.initializer.extend(inits)
+    for node in reversed(casts):
+        graph.node.insert(0, node)
+    onnx.save(model, str(dst))
+
+
+def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
+    """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on
+    speech-like noise, every Conv but the first; bf16: bfloat16 weight storage.
+
+    The first Conv sees the raw power mel, whose range spans decades: uint8 activations there
+    cost ~3x the pixel error of all other layers together, for ~1% of the work."""
+    if kind == "bf16":
+        return _to_bf16(src, dst)
+    if kind != "int8":
+        raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
+    import onnx
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
+                                          quantize_static)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = _speechlike_feeds(cfg)
+
+        def get_next(self):
+            return next(self.it, None)
+
+    pre = Path(dst).with_name("generator_pre.onnx")
+    with quiet():
+        quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+        convs = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type == "Conv"]
+        quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
+                        per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, nodes_to_quantize=convs[1:])
+    pre.unlink()
+
+
+def quantize_in_place(gen_path: Path, cfg: ModelConfig, kind: str, force: bool) -> dict:
+    """Quantize generator.onnx, measure it against fp32 in pixels; refuse > 1 px mean."""
+    fp32 = gen_path.with_name("generator_fp32.onnx")
+    os.replace(gen_path, fp32)
+    quantize_generator(fp32, gen_path, kind, cfg)
+    q = dict(pixel_difference(cfg, fp32, gen_path), kind=kind)
+    log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", kind, q["mean_px"],
+             q["max_px"], *cfg.canvas)
+    if q["mean_px"] > QUANT_MAX_PX and not force:
+        os.replace(fp32, gen_path)
+        raise ValueError(f"{kind} export is {q['mean_px']:.2f} px off fp32 on average "
+                         f"(limit {QUANT_MAX_PX} px at {cfg.canvas[1]}p); no bundle written. "
+                         f"Use --quantize none, or --force to write it anyway")
+    fp32.unlink()
+    return q
