@@ -24,6 +24,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SR = 16000  # Hz
+BATCH_FILES, BATCH_SECONDS = 8, 60.0  # the batch case: 8 files of a minute each
 GOALS = {"speedup": 3.0, "px": 0.5, "cold_json": 0.5, "mp4_24s": 1.5, "rss_mb": 1024}
 
 
@@ -175,15 +176,18 @@ def main(argv=None) -> None:
           f"< {GOALS['mp4_24s']} s |")
     batch_dir = a.work / "batch_in"
     batch_dir.mkdir(exist_ok=True)
-    for k in range(8):
-        sf.write(batch_dir / f"clip{k}.wav", speechlike(12.0, seed=100 + k), SR)
+    # Minutes of audio per file: with seconds, the jobs' start-up (spawn, imports, sessions)
+    # is most of the wall time and hides the parallel speed-up.
+    for k in range(BATCH_FILES):
+        sf.write(batch_dir / f"clip{k}.wav", speechlike(BATCH_SECONDS, seed=100 + k), SR)
     walls = {}
     for jobs in (1, 2):
         out = a.work / f"batch_out{jobs}"
         walls[jobs] = cold([sys.executable, "-m", "gesturegen", "batch", str(batch_dir), "-o",
                             str(out), "--jobs", str(jobs), "--overwrite", "--model",
-                            str(bundles["int8"])], 1)
-    print(f"| `gesturegen batch` 8 x 12 s -> JSON, --jobs 1 / --jobs 2 | {walls[1]:.2f} s / "
+                            str(bundles["int8"])], 3)
+    print(f"| `gesturegen batch` {BATCH_FILES} x {BATCH_SECONDS:g} s -> JSON, --jobs 1 / --jobs 2 | "
+          f"{walls[1]:.2f} s / "
           f"{walls[2]:.2f} s ({walls[1] / walls[2]:.2f}x) | >= 1.7x |")
     if not a.skip_hour:
         for ext, kind in ((".npz", "int8"), (".npz", "none"), (".json", "int8")):
