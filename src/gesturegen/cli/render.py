@@ -2,24 +2,11 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import click
 
-SIZE_PATTERN = re.compile(r"^(\d+)[xX](\d+)$")
-
-
-def _parse_size(ctx, param, value):
-    if value is None:
-        return None
-    match = SIZE_PATTERN.match(value.strip())
-    if not match:
-        raise click.BadParameter(f"expected WIDTHxHEIGHT such as 1280x720, got {value!r}")
-    w, h = int(match[1]), int(match[2])
-    if w < 16 or h < 16 or w % 2 or h % 2:
-        raise click.BadParameter(f"width and height must be even and at least 16, got {value!r}")
-    return w, h
+from gesturegen.cli.options import parse_size
 
 
 def _canvas(meta: dict) -> tuple[int, int]:
@@ -39,7 +26,7 @@ def _even(size: tuple[int, int]) -> tuple[int, int]:
               help="Soundtrack (any format libsndfile reads); trimmed or padded to the video.")
 @click.option("--background", type=click.Path(dir_okay=False, path_type=Path),
               help="Image or video to draw on (resized; a video loops).")
-@click.option("--size", callback=_parse_size, metavar="WxH",
+@click.option("--size", callback=parse_size, metavar="WxH",
               help="Video size [default: the keypoints' canvas, else 1280x720].")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate [default: the keypoints' fps, else 15].")

@@ -2,26 +2,14 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import click
 
-SIZE_PATTERN = re.compile(r"^(\d+)[xX](\d+)$")
+from gesturegen.cli.options import parse_size
+
 PROGRESS_SECONDS = 60  # s of audio above which synth shows a progress bar
 FORMATS = ("json", "openpose", "npz", "mp4")
-
-
-def _parse_size(ctx, param, value):
-    if value is None:
-        return None
-    match = SIZE_PATTERN.match(value.strip())
-    if not match:
-        raise click.BadParameter(f"expected WIDTHxHEIGHT such as 1280x720, got {value!r}")
-    w, h = int(match[1]), int(match[2])
-    if w < 16 or h < 16 or w % 2 or h % 2:
-        raise click.BadParameter(f"width and height must be even and at least 16, got {value!r}")
-    return w, h
 
 
 def _template_options(seed, template, template_mix, template_from, num_samples) -> dict:
@@ -57,7 +45,7 @@ def _default_output(audio: Path) -> Path:
               help="Gesture like this keypoint clip (>= 64 frames; needs a VAE model).")
 @click.option("--num-samples", type=click.IntRange(min=1), default=1, show_default=True,
               help="Write N variants <stem>_<k>.<ext>, k = 0..N-1 (seeds seed..seed+N-1).")
-@click.option("--size", callback=_parse_size, metavar="WxH",
+@click.option("--size", callback=parse_size, metavar="WxH",
               help="Canvas size of the output [default: the model's, 1280x720].")
 @click.pass_context
 def synth(ctx, audio, output, model, seed, template, template_mix, template_from,
@@ -101,7 +89,7 @@ def synth(ctx, audio, output, model, seed, template, template_mix, template_from
               help="Files to take, e.g. '**/*.wav' [default: all audio files].")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Base seed; each file's seed derives from it and its relative path.")
-@click.option("--size", callback=_parse_size, metavar="WxH", help="Output canvas size.")
+@click.option("--size", callback=parse_size, metavar="WxH", help="Output canvas size.")
 @click.pass_context
 def batch(ctx, in_dir, out_dir, fmt, model, jobs, overwrite, pattern, seed, size):
     """Make gesture tracks for every audio file under IN_DIR."""
