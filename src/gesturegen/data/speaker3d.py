@@ -44,7 +44,7 @@ def _face_layout() -> np.ndarray:
                       [0.2, 0.37], [0.32, 0.45], [0.2, 0.55], [0.1, 0.6], [0.0, 0.61],
                       [-0.1, 0.6], [-0.2, 0.55]]
     pts[60:68, :2] = [[-0.26, 0.45], [-0.1, 0.43], [0.0, 0.43], [0.1, 0.43], [0.26, 0.45],
-                      [0.1, 0.465], [0.0, 0.465], [-0.1, 0.465]]
+                      [0.1, 0.44], [0.0, 0.44], [-0.1, 0.44]]
     pts[68, :2], pts[69, :2] = [-0.42, -0.5], [0.42, -0.5]
     x = pts[:, 0]
     pts[:, 2] = 1.1 * (np.sqrt(np.clip(1.0 - (x / 1.1) ** 2, 0.0, 1.0)) - 1.0)  # head curvature
@@ -105,11 +105,13 @@ def arm(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return el, el + FOREARM * fore, fore
 
 
-def hand(wrist, fore, pronation, wrist_flex, curl) -> np.ndarray:
+def hand(wrist, fore, pronation, wrist_flex, curl, spread=None) -> np.ndarray:
     """Left-hand 21 points (F, 21, 3) in OpenPose order from the forearm and hand posture.
 
     pronation (F,) turns the palm about the forearm, wrist_flex (F,) bends the hand towards
-    the palm, curl (F,) 0 (open) .. 1 (fist) flexes every finger joint.
+    the palm, curl 0 (open) .. 1 (fist) flexes the finger joints: (F,) for every finger alike
+    or (F, 5) per finger (thumb, index, middle, ring, pinky); spread (F,) 0 .. 1 splays the
+    fingers (default: 1 - the mean curl).
     """
     up = np.broadcast_to([0.0, -1.0, 0.0], fore.shape)
     side = _unit(up - np.sum(up * fore, -1, keepdims=True) * fore)  # thumb up: handshake pose
@@ -119,15 +121,18 @@ def hand(wrist, fore, pronation, wrist_flex, curl) -> np.ndarray:
     palm = np.cross(along, side)
     out = np.empty(fore.shape[:1] + (21, 3))
     out[:, 0] = wrist
-    c = np.asarray(curl)[:, None]
-    joint_flex = np.radians([[15.0, 10.0, 5.0]]) + c * np.radians([[65.0, 90.0, 45.0]])
+    c = np.asarray(curl, np.float64)
+    c = np.repeat(c[:, None], 5, axis=1) if c.ndim == 1 else c
+    splay = 1.0 - c[:, 1:].mean(1) if spread is None else np.asarray(spread, np.float64)
     for f in range(4):
         base = wrist + MCP[f, 0] * along + MCP[f, 1] * side
-        spread = FINGER_SPREAD[f] * (1.0 - c[:, 0])
-        d0 = np.cos(spread)[:, None] * along + np.sin(spread)[:, None] * side
+        angle = FINGER_SPREAD[f] * 1.6 * splay
+        d0 = np.cos(angle)[:, None] * along + np.sin(angle)[:, None] * side
         out[:, 5 + 4 * f] = base
         theta = np.zeros(len(c))
         p = base
+        joint_flex = np.radians([[15.0, 10.0, 5.0]]) + c[:, 1 + f, None] * np.radians(
+            [[65.0, 90.0, 45.0]])
         for j in range(3):
             theta = theta + joint_flex[:, j]
             d = np.cos(theta)[:, None] * d0 + np.sin(theta)[:, None] * palm

@@ -1,0 +1,161 @@
+"""Fit the speaker presets to the real statistics by simulation: `python -m
+gesturegen.data.fit_presets [NAME ...]` rewrites presets.json (minutes on 2 cores).
+
+Each preset's free parameters (rest joint angles of both arms, the lift into gesture space,
+the per-clip rest variation and stroke spread, neck length, face scale, head yaw, habitual
+palm orientation) move the 3D body, never the 2D points, so bones stay rigid. The residuals:
+the mean 2D pose of the nose and arms, the std of elbows and wrists, the face's width and
+each hand's mean layout about its wrist, all in the real speaker's shoulder widths. A damped
+Gauss-Newton (Levenberg-Marquardt) with finite differences over a fixed set of simulated
+clips (common random numbers, so differences see the parameters, not the noise).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.data import speakers as sp
+from gesturegen.data.babble import babble
+from gesturegen.data.features import analyse
+from gesturegen.data.synthetic import sample_style, simulate_clip
+from gesturegen.writers import atomic_path
+
+FIT_CLIPS = 24
+ITERATIONS = 6
+STEP = 0.5  # finite-difference step in parameter units (degrees, or 1/100 of a gain)
+SPEED_GOAL = 2.75  # % SW per frame: inside the 2-3.5 of issue 9, near Oliver's 2.65
+STROKE_GOAL = 0.22  # Oliver's share of stroke frames
+HAND_SHAPE_GOAL = 36.0  # %, between the 30 asked for and Oliver's 41
+HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
+
+
+def _bank(n: int):
+    waves = [babble(CLIP_SAMPLES, np.random.default_rng(10_000 + k)) for k in range(n)]
+    return [(w, analyse(w, CLIP_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
+            for k, w in enumerate(waves)]
+
+
+def _unpack(x: np.ndarray, base: dict) -> dict:
+    p = json.loads(json.dumps(base))
+    p["rest"] = [x[0:4].tolist(), x[4:8].tolist()]
+    p["lift"] = [x[8:12].tolist(), x[12:16].tolist()]
+    p["rest_var"] = (np.asarray(base["rest_var"]) * abs(x[16]) / 100).tolist()
+    p["spread"] = (np.asarray(base["spread"]) * max(abs(x[17]) / 100, 0.5)).tolist()
+    p["neck_length"] = float(x[18]) / 1000.0
+    p["face_scale"] = float(x[19]) / 100.0
+    p["head_yaw"] = float(x[20])
+    p["hand_rest"] = [x[21:23].tolist(), x[23:25].tolist()]
+    p["tempo"] = float(np.clip(x[25] / 100.0, 0.6, 1.6))
+    p["hand_var"] = float(np.clip(x[26] / 100.0, 0.3, 2.5))
+    p["beat_gain"] = float(np.clip(x[27] / 100.0, 0.3, 2.0))
+    p["torso_motion"] = float(np.clip(x[28] / 100.0, 0.2, 4.0))
+    p["hand_scale"] = float(np.clip(x[29] / 100.0, 0.7, 1.3))
+    return p
+
+
+def _start(base: dict) -> np.ndarray:
+    return np.array(base["rest"][0] + base["rest"][1] + base["lift"][0] + base["lift"][1]
+                    + [100, 100, 1000 * base["neck_length"], 100, 0, 0, 0, 0, 0, 100, 100,
+                       100, 100, 100],
+                    np.float64)
+
+
+def _simulate(params: dict, bank) -> np.ndarray:
+    return np.stack([simulate_clip(w, style, np.random.default_rng(30_000 + k), preset=params,
+                                   feats=f)["pose"] for k, (w, f, style) in enumerate(bank)])
+
+
+def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
+    syn = sp.pose_moments(poses)
+    sw = real["shoulder_width"]
+    mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.01).ravel()
+    arms = [1, 2, 3, 4, 5, 6]
+    std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.05).ravel()
+    width = lambda m: np.linalg.norm(m[9] - m[25])  # noqa: E731 - face contour ends
+    face_err = [np.log(width(syn["mean"]) / width(real["mean"])) / 0.02]
+    hands = []
+    for h, root in ((HAND_L, 6), (HAND_R, 3)):  # fingertips about the wrist
+        tips = h[[4, 8, 12, 16, 20]]
+        hands += list((((syn["mean"][tips] - syn["mean"][root])
+                        - (real["mean"][tips] - real["mean"][root])) / sw / 0.02).ravel())
+    motion = _motion(poses)
+    motion_err = [(motion[0] - SPEED_GOAL) / 0.1, (motion[1] - STROKE_GOAL) / 0.015,
+                  (motion[2] - HAND_SHAPE_GOAL) / 2.0]
+    return np.concatenate([mean_err, std_err, face_err, hands, motion_err])
+
+
+def _motion(poses: np.ndarray) -> tuple[float, float, float]:
+    """Mean wrist speed (% SW / frame), stroke fraction and hand shape variation (%)."""
+    kp = poses.transpose(0, 1, 3, 2)[..., :2]  # N, F, 137, 2
+    sw = np.linalg.norm(kp[:, :, 2] - kp[:, :, 5], axis=-1).mean(1)[:, None, None]
+    v = np.linalg.norm(np.diff(kp[:, :, [4, 7]], axis=1), axis=-1) / sw * 100
+    shape = []
+    for h0 in (95, 116):
+        rel = kp[:, :, h0 + 1:h0 + 21] - kp[:, :, h0:h0 + 1]
+        dev = np.linalg.norm(rel - rel.mean(1, keepdims=True), axis=-1).mean((1, 2))
+        shape.append(dev / np.linalg.norm(rel, axis=-1).mean((1, 2)) * 100)
+    return float(v.mean()), float((v.max(-1) > 5).mean()), float(np.mean(shape))
+
+
+def fit(name: str, bank, iterations: int = ITERATIONS, log=print) -> dict:
+    """Fitted parameters of preset `name` (a real speaker) and its final residual norm."""
+    real = sp.real_stats(name)
+    base = dict(sp.BASE, shoulder_px=real["shoulder_width"])
+    x = _start(base)
+    r = _residuals(_simulate(_unpack(x, base), bank), real)
+    damping = 1.0
+    for it in range(iterations):
+        jac = np.empty((r.size, x.size))
+        for i in range(x.size):
+            dx = np.zeros_like(x)
+            dx[i] = STEP
+            jac[:, i] = (_residuals(_simulate(_unpack(x + dx, base), bank), real) - r) / STEP
+        while True:
+            h = jac.T @ jac
+            step = np.linalg.solve(h + damping * np.diag(np.diag(h) + 1e-6), -jac.T @ r)
+            x_new = x + step
+            r_new = _residuals(_simulate(_unpack(x_new, base), bank), real)
+            if r_new @ r_new < r @ r or damping > 1e4:
+                break
+            damping *= 4.0
+        if r_new @ r_new < r @ r:
+            x, r, damping = x_new, r_new, max(damping / 3.0, 1e-3)
+        log(f"{name}: iteration {it + 1}, residual {np.sqrt(r @ r / r.size):.3f}")
+    out = _unpack(x, base)
+    keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
+            "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
+            "hand_scale")
+    return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
+
+
+def _generic(fitted: dict) -> dict:
+    """The generic preset: the real speakers' mean parameters at a 256 px shoulder width."""
+    names = [n for n in fitted if n != sp.GENERIC]
+    out = {}
+    for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
+                "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale"):
+        out[key] = np.mean([np.asarray(fitted[n][key], np.float64) for n in names], 0).tolist()
+    return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
+
+
+def main(argv=None) -> None:
+    names = (argv if argv is not None else sys.argv[1:]) or sp.real_speakers()
+    fitted = dict(json.loads(sp.PRESETS_FILE.read_text())["presets"]) \
+        if sp.PRESETS_FILE.is_file() else {}
+    bank = _bank(FIT_CLIPS)
+    for name in names:
+        fitted[name] = fit(name, bank)
+    fitted[sp.GENERIC] = _generic(fitted)
+    doc = {"format": "gesturegen-speaker-presets", "version": 1,
+           "note": "fitted by python -m gesturegen.data.fit_presets", "presets": fitted}
+    with atomic_path(sp.PRESETS_FILE) as tmp:
+        Path(tmp).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
