@@ -29,15 +29,18 @@ def dataset():
 @click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same bytes.")
 @click.option("--speaker", default="synth", show_default=True, help="Speaker folder name.")
 @click.option("--audio", default="babble", show_default=True,
-              help="babble (numpy formant speech), espeak (espeak-ng), or a folder of speech "
-                   "files to cut into clips.")
+              help="babble (numpy formant speech), espeak (espeak-ng), tts (espeak-ng, flite "
+                   "and festival, those installed), or a folder of speech files to cut into clips.")
 @click.option("--languages", default="en,cmn", show_default=True,
               help="espeak languages, comma separated: en, cmn (Mandarin pinyin).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
               help="Worker processes (default: all cores). Output does not depend on it.")
 @click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
+@click.option("--augment/--no-augment", default=False, show_default=True,
+              help="Make the audio sound recorded (reverb, noise, telephone band, gain); the "
+                   "motion still follows the clean speech.")
 @click.pass_context
-def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite):
+def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
     from gesturegen.data.generate import make_synthetic
 
@@ -45,7 +48,7 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite)
     t0 = time.perf_counter()
     summary = make_synthetic(out_dir, clips, seed=seed, speaker=speaker, audio=audio,
                              languages=langs, jobs=jobs, overwrite=overwrite,
-                             progress=not _quiet(ctx))
+                             progress=not _quiet(ctx), augment=augment)
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     short = (f"; the audio folder holds speech for only {summary['clips']} of the "
              f"{clips} clips asked for" if summary["clips"] < clips else "")

@@ -108,17 +108,25 @@ def espeak_stream(n_samples: int, rng: np.random.Generator,
     voice = voices[rng.integers(len(voices))] + VARIANTS[rng.integers(len(VARIANTS))]
     rate = int(rng.integers(RATES_WPM[0], RATES_WPM[1] + 1))
     pitch = int(rng.integers(PITCH[0], PITCH[1] + 1))
+    stream = speak_session(n_samples, rng, language,
+                           lambda text: speak(text, voice, rate, pitch), f"espeak-ng voice {voice}")
+    return stream, {"language": language, "voice": voice, "rate": rate, "pitch": pitch}
+
+
+def speak_session(n_samples: int, rng: np.random.Generator, language: str, say,
+                  name: str) -> np.ndarray:
+    """At least `n_samples` of `say(text) -> wave` reading random sentences of `language`,
+    with pauses between the calls, scaled to a peak of 0.4-0.8."""
     parts, total = [], 0
     while total < n_samples:
         # ~2.5 s per sentence at 150 wpm; ask for what is missing plus a margin, in one call.
         n_sent = max(2, int((n_samples - total) / SAMPLE_RATE / 2.0) + 1)
-        wave = speak(sentences(language, rng, n_sent), voice, rate, pitch)
+        wave = say(sentences(language, rng, n_sent))
         if wave.size == 0:
-            raise RuntimeError(f"espeak-ng produced no audio for voice {voice}")
+            raise RuntimeError(f"{name} produced no audio")
         pause = np.zeros(int(rng.uniform(0.1, 0.6) * SAMPLE_RATE), np.float32)
         parts += [wave, pause]
         total += wave.size + pause.size
     stream = np.concatenate(parts)
     peak = float(np.max(np.abs(stream))) or 1.0
-    info = {"language": language, "voice": voice, "rate": rate, "pitch": pitch}
-    return stream * np.float32(rng.uniform(0.4, 0.8) / peak), info
+    return stream * np.float32(rng.uniform(0.4, 0.8) / peak)

@@ -27,20 +27,37 @@ def _clip_seeds(seed: int, k: int):
     return [np.random.default_rng(s) for s in np.random.SeedSequence([seed, k]).spawn(3)]
 
 
-def _espeak_waves(seed: int, task: int, n: int, languages) -> tuple[list[np.ndarray], dict]:
+def _speech_waves(job: dict, n: int) -> tuple[list[np.ndarray], dict]:
+    """The task's clips cut from one espeak-ng or TTS stream, and what spoke them."""
     from gesturegen.data.espeak import espeak_stream
+    from gesturegen.data.tts import speech_stream
 
-    rng = np.random.default_rng(np.random.SeedSequence([seed, task, 1]))
-    stream, info = espeak_stream(n * CLIP_SAMPLES, rng, languages)
+    rng = np.random.default_rng(np.random.SeedSequence([job["seed"], job["task"], 1]))
+    if job["audio"] == "espeak":
+        stream, info = espeak_stream(n * CLIP_SAMPLES, rng, job["languages"])
+    else:
+        stream, info = speech_stream(n * CLIP_SAMPLES, rng, job["languages"])
+        info = {**info, "voice": f"{info['engine']}:{info['voice']}"}
     return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)], info
+
+
+def _heard(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
+    """Clip k as the model hears it (augmented, as if recorded, when asked) and what was done."""
+    if not job.get("augment"):
+        return wave, ""
+    from gesturegen.data.augment import augment, describe
+
+    rng = np.random.default_rng(np.random.SeedSequence([job["seed"], k, 2]))  # not jobs-bound
+    heard, info = augment(wave, rng)
+    return heard, describe(info)
 
 
 def _make_task(job: dict) -> list[dict]:
     """Make and write the clips of one task; returns their CSV and style rows."""
     ks, seed, out = job["clips"], job["seed"], Path(job["speaker_dir"])
     voice = {"language": job["audio"], "voice": ""}  # what speaks in these clips
-    if job["audio"] == "espeak":
-        waves, voice = _espeak_waves(seed, job["task"], len(ks), job["languages"])
+    if job["audio"] in ("espeak", "tts"):
+        waves, voice = _speech_waves(job, len(ks))
     elif job["audio"] == "folder":
         waves = job["waves"]
     else:
@@ -56,12 +73,13 @@ def _make_task(job: dict) -> list[dict]:
         pose = simulate_clip(wave, style, r_motion)["pose"]
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
-        sdt.write_clip(out / pose_fn, pose, wave)
+        heard, augmented = _heard(job, k, wave)  # the motion follows the clean speech
+        sdt.write_clip(out / pose_fn, pose, heard)
         rows.append({
             "dataset": SPLIT_OF_DIGIT[k % 10], "start": 0, "end": CLIP_FRAMES,
             "interval_id": name, "pose_fn": pose_fn, "audio_fn": pose_fn, "video_fn": "",
             "speaker": job["speaker"], "index": k, "language": voice["language"],
-            "voice": voice["voice"],
+            "voice": voice["voice"], **({"augment": augmented} if job.get("augment") else {}),
             **{c: f"{style[c]:.6g}" for c in STYLE_COLUMNS},
         })
     return rows
@@ -101,12 +119,16 @@ def check_target(speaker_dir: Path, overwrite: bool) -> None:
 
 def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                    audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
-                   overwrite: bool = False, progress: bool = False) -> dict:
+                   overwrite: bool = False, progress: bool = False,
+                   augment: bool = False) -> dict:
     """Generate `clips` synthetic clips into `<out_dir>/<speaker>/`; returns a summary dict.
 
     audio: 'babble' (numpy formant speech), 'espeak' (espeak-ng, `languages` of 'en'/'cmn'),
-    or a folder of the user's speech files cut into clips. Clip k depends only on (seed, k)
-    (and, for espeak, on its task of CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
+    'tts' (every installed engine of data/tts.py: espeak-ng, flite, festival), or a folder of
+    the user's speech files cut into clips. augment: the clips are heard as if recorded
+    (data/augment.py: reverb, noise, telephone, gain) while the motion follows the clean
+    audio. Clip k depends only on (seed, k) (and, for espeak and tts, on its task of
+    CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
     """
     if clips < 1:
         raise ValueError(f"--clips must be at least 1, got {clips}")
@@ -124,9 +146,13 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         if not available():
             raise ValueError("espeak-ng is not installed (apt install espeak-ng); "
                              "use --audio babble or --audio FOLDER instead")
+    elif audio == "tts":
+        from gesturegen.data.tts import choices
+
+        choices(languages)  # a clear error before any work when no engine can speak
     elif audio != "babble":
         if not Path(audio).is_dir():
-            raise ValueError(f"--audio {audio}: not babble, espeak or an existing folder")
+            raise ValueError(f"--audio {audio}: not babble, espeak, tts or an existing folder")
         waves, sources = folder_waves(audio, clips)
         clips = len(waves)
     check_target(speaker_dir, overwrite)
@@ -135,12 +161,14 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
         tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
                       "speaker_dir": str(speaker_dir), "languages": languages,
+                      "augment": augment,
                       "audio": "folder" if waves is not None else audio,
                       "waves": [waves[k] for k in ks] if waves is not None else None,
                       "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
     info = {"generator": "gesturegen synthetic speaker", "seed": seed, "clips": clips,
-            "audio": audio if waves is None else "folder", "languages": list(languages)}
+            "audio": audio if waves is None else "folder", "languages": list(languages),
+            "augment": augment}
     return finish_dataset(speaker_dir, rows, info)
 
 
@@ -169,7 +197,7 @@ def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool
     from gesturegen.data.stats import write_stats
     from gesturegen.writers import atomic_path
 
-    extra = [c for c in ("language", "voice") if rows and c in rows[0]]
+    extra = [c for c in ("language", "voice", "augment") if rows and c in rows[0]]
     sdt.write_rows(speaker_dir, rows, sdt.CSV_COLUMNS + extra)
     if styles:
         sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,
