@@ -39,8 +39,12 @@ def dataset():
 @click.option("--augment/--no-augment", default=False, show_default=True,
               help="Make the audio sound recorded (reverb, noise, telephone band, gain); the "
                    "motion still follows the clean speech.")
+@click.option("--like", default="synth", show_default=True,
+              help="Speaker preset: posture, proportions and motion fitted to a real speaker "
+                   "of the paper's statistics (oliver, conan, jon, ...; see `gesturegen dataset "
+                   "presets`), or synth, the mean of them.")
 @click.pass_context
-def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment):
+def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment, like):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
     from gesturegen.data.generate import make_synthetic
 
@@ -48,12 +52,21 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite,
     t0 = time.perf_counter()
     summary = make_synthetic(out_dir, clips, seed=seed, speaker=speaker, audio=audio,
                              languages=langs, jobs=jobs, overwrite=overwrite,
-                             progress=not _quiet(ctx), augment=augment)
+                             progress=not _quiet(ctx), augment=augment, like=like)
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     short = (f"; the audio folder holds speech for only {summary['clips']} of the "
              f"{clips} clips asked for" if summary["clips"] < clips else "")
     _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']} "
               f"in {time.perf_counter() - t0:.1f} s{short}")
+
+
+@dataset.command()
+def presets():
+    """List the speaker presets `dataset synth --like` takes, with their shoulder widths."""
+    from gesturegen.data.speakers import get_preset, preset_names
+
+    for name in preset_names():
+        click.echo(f"{name:10s} shoulder width {get_preset(name)['shoulder_px']:.0f} px")
 
 
 @dataset.command()
@@ -96,12 +109,18 @@ def import_(ctx, keypoints, audio_path, out_dir, speaker, fps, overwrite):
 @click.argument("speaker_dir", type=click.Path())
 @click.option("--clip", "clip", type=click.IntRange(min=0), default=0, show_default=True,
               help="Row of processed_137.csv (0-based).")
+@click.option("--clips", "count", type=click.IntRange(min=1, max=64), default=6,
+              show_default=True, help="Clips on a contact sheet (.png), one row each.")
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
-              help="MP4 to write.")
+              help="MP4 of the clip with its audio, or a PNG contact sheet of several.")
 @click.pass_context
-def show(ctx, speaker_dir, clip, out_path):
-    """Render one clip of a dataset with its audio as an MP4."""
-    from gesturegen.data.sdt import render_clip
+def show(ctx, speaker_dir, clip, count, out_path):
+    """Render one clip with its audio (.mp4), or a contact sheet of clips (.png)."""
+    from gesturegen.data.sdt import render_clip, sheet_clips
 
+    if out_path.lower().endswith(".png"):
+        rows = sheet_clips(speaker_dir, clip, count, out_path)
+        _say(ctx, f"wrote {out_path} ({len(rows)} clips from row {clip}, every 4th frame)")
+        return
     info = render_clip(speaker_dir, clip, out_path)
     _say(ctx, f"wrote {out_path} ({info['pose_fn']}, split {info['dataset']})")

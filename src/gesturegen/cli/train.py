@@ -45,11 +45,14 @@ PRESETS = ["sdt", "small", "tiny"]
               help="Step checkpoints kept besides last.pt (0 keeps all).")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch CPU threads per process [default: torch's choice].")
+@click.option("--motion-loss", type=float, default=0.0, show_default=True,
+              help="Weight of an L1 on frame velocities and accelerations added to the "
+                   "paper's loss (keeps the motion's speed; 0 = the paper's loss).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, resume, precision,
-          checkpoint_every, keep_checkpoints, threads, quiet):
+          checkpoint_every, keep_checkpoints, threads, motion_loss, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -68,7 +71,8 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
         hierarchical=not global_pose, template_dim=template_dim, vae=vae, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
-        keep_checkpoints=keep_checkpoints, threads=threads, quiet=quiet)
+        keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
+        quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,8 @@ from gesturegen.data.features import analyse
 from gesturegen.data.synthetic import sample_style, simulate_clip
 from gesturegen.writers import atomic_path
 
-FIT_CLIPS = 24
-ITERATIONS = 6
+FIT_CLIPS = 36
+ITERATIONS = 10
 STEP = 0.5  # finite-difference step in parameter units (degrees, or 1/100 of a gain)
 SPEED_GOAL = 2.75  # % SW per frame: inside the 2-3.5 of issue 9, near Oliver's 2.65
 STROKE_GOAL = 0.22  # Oliver's share of stroke frames
@@ -35,7 +36,18 @@ HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 
 
 def _bank(n: int):
-    waves = [babble(CLIP_SAMPLES, np.random.default_rng(10_000 + k)) for k in range(n)]
+    """The fit's fixed clips: TTS speech where an engine is installed (the speech the
+    training data has), else babble; with their prosody and hidden styles."""
+    from gesturegen.data.tts import installed, speech_stream
+
+    waves, tts = [], bool(installed())
+    for k in range(n):
+        rng = np.random.default_rng(10_000 + k)
+        if tts:
+            stream = speech_stream(CLIP_SAMPLES * 2, rng, ("en", "cmn"))[0]
+            waves.append(stream[CLIP_SAMPLES // 2:CLIP_SAMPLES // 2 + CLIP_SAMPLES])
+        else:
+            waves.append(babble(CLIP_SAMPLES, rng))
     return [(w, analyse(w, CLIP_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
             for k, w in enumerate(waves)]
 
@@ -102,29 +114,35 @@ def _motion(poses: np.ndarray) -> tuple[float, float, float]:
     return float(v.mean()), float((v.max(-1) > 5).mean()), float(np.mean(shape))
 
 
+def _jacobian(x, r, base, bank, real) -> np.ndarray:
+    jac = np.empty((r.size, x.size))
+    for i in range(x.size):
+        dx = np.zeros_like(x)
+        dx[i] = STEP
+        jac[:, i] = (_residuals(_simulate(_unpack(x + dx, base), bank), real) - r) / STEP
+    return jac
+
+
 def fit(name: str, bank, iterations: int = ITERATIONS, log=print) -> dict:
     """Fitted parameters of preset `name` (a real speaker) and its final residual norm."""
     real = sp.real_stats(name)
     base = dict(sp.BASE, shoulder_px=real["shoulder_width"])
-    x = _start(base)
+    x = _start(base)  # always from BASE: the fit does not depend on an earlier one
     r = _residuals(_simulate(_unpack(x, base), bank), real)
-    damping = 1.0
+    damping, jac = 1.0, None
     for it in range(iterations):
-        jac = np.empty((r.size, x.size))
-        for i in range(x.size):
-            dx = np.zeros_like(x)
-            dx[i] = STEP
-            jac[:, i] = (_residuals(_simulate(_unpack(x + dx, base), bank), real) - r) / STEP
+        if jac is None or it == iterations // 2:  # Broyden updates in between
+            jac = _jacobian(x, r, base, bank, real)
+        h = jac.T @ jac
         while True:
-            h = jac.T @ jac
             step = np.linalg.solve(h + damping * np.diag(np.diag(h) + 1e-6), -jac.T @ r)
-            x_new = x + step
-            r_new = _residuals(_simulate(_unpack(x_new, base), bank), real)
+            r_new = _residuals(_simulate(_unpack(x + step, base), bank), real)
             if r_new @ r_new < r @ r or damping > 1e4:
                 break
             damping *= 4.0
+        jac += np.outer(r_new - r - jac @ step, step) / (step @ step)
         if r_new @ r_new < r @ r:
-            x, r, damping = x_new, r_new, max(damping / 3.0, 1e-3)
+            x, r, damping = x + step, r_new, max(damping / 3.0, 1e-3)
         log(f"{name}: iteration {it + 1}, residual {np.sqrt(r @ r / r.size):.3f}")
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
@@ -143,13 +161,20 @@ def _generic(fitted: dict) -> dict:
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
 
 
+def _fit_one(name: str) -> tuple[str, dict]:
+    return name, fit(name, _bank(FIT_CLIPS), log=lambda m: print(m, flush=True))
+
+
 def main(argv=None) -> None:
     names = (argv if argv is not None else sys.argv[1:]) or sp.real_speakers()
+    unknown = [n for n in names if n not in sp.real_speakers()]
+    if unknown:
+        raise SystemExit(f"unknown speakers {unknown}; the statistics have {sp.real_speakers()}")
     fitted = dict(json.loads(sp.PRESETS_FILE.read_text())["presets"]) \
         if sp.PRESETS_FILE.is_file() else {}
-    bank = _bank(FIT_CLIPS)
-    for name in names:
-        fitted[name] = fit(name, bank)
+    with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
+        for name, params in pool.map(_fit_one, names):
+            fitted[name] = params
     fitted[sp.GENERIC] = _generic(fitted)
     doc = {"format": "gesturegen-speaker-presets", "version": 1,
            "note": "fitted by python -m gesturegen.data.fit_presets", "presets": fitted}

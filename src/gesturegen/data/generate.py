@@ -12,6 +12,7 @@ import numpy as np
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
 from gesturegen.data import sdt
 from gesturegen.data.babble import babble
+from gesturegen.data.speakers import GENERIC, get_preset
 from gesturegen.data.synthetic import STYLE_COLUMNS, sample_style, simulate_clip
 
 CLIPS_PER_TASK = 8  # clips a worker makes per task; also clips per espeak voice session
@@ -70,7 +71,7 @@ def _make_task(job: dict) -> list[dict]:
         style = sample_style(r_style)
         if wave is None:
             wave = babble(CLIP_SAMPLES, r_audio)
-        pose = simulate_clip(wave, style, r_motion)["pose"]
+        pose = simulate_clip(wave, style, r_motion, preset=job["like"])["pose"]
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
         heard, augmented = _heard(job, k, wave)  # the motion follows the clean speech
@@ -120,18 +121,20 @@ def check_target(speaker_dir: Path, overwrite: bool) -> None:
 def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                    audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
                    overwrite: bool = False, progress: bool = False,
-                   augment: bool = False) -> dict:
+                   augment: bool = False, like: str = GENERIC) -> dict:
     """Generate `clips` synthetic clips into `<out_dir>/<speaker>/`; returns a summary dict.
 
     audio: 'babble' (numpy formant speech), 'espeak' (espeak-ng, `languages` of 'en'/'cmn'),
     'tts' (every installed engine of data/tts.py: espeak-ng, flite, festival), or a folder of
     the user's speech files cut into clips. augment: the clips are heard as if recorded
     (data/augment.py: reverb, noise, telephone, gain) while the motion follows the clean
-    audio. Clip k depends only on (seed, k) (and, for espeak and tts, on its task of
+    audio. like: the speaker preset (data/speakers.py) whose posture and motion statistics the
+    speaker is fitted to. Clip k depends only on (seed, k) (and, for espeak and tts, on its task of
     CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
     """
     if clips < 1:
         raise ValueError(f"--clips must be at least 1, got {clips}")
+    get_preset(like)  # an unknown name fails here, before any work
     if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
         raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
     speaker_dir = Path(out_dir) / speaker
@@ -161,14 +164,14 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
         tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
                       "speaker_dir": str(speaker_dir), "languages": languages,
-                      "augment": augment,
+                      "augment": augment, "like": like,
                       "audio": "folder" if waves is not None else audio,
                       "waves": [waves[k] for k in ks] if waves is not None else None,
                       "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
     info = {"generator": "gesturegen synthetic speaker", "seed": seed, "clips": clips,
             "audio": audio if waves is None else "folder", "languages": list(languages),
-            "augment": augment}
+            "augment": augment, "like": like}
     return finish_dataset(speaker_dir, rows, info)
 
 

@@ -200,3 +200,22 @@ def render_clip(speaker_dir, clip: int, out_path) -> dict:
     pose, wave = read_clip(_clip_path(Path(speaker_dir), row["pose_fn"]))
     render_video(frames_major(pose), out_path, fps=float(FPS), audio=wave)
     return row
+
+
+def sheet_clips(speaker_dir, first: int, count: int, out_png, every: int = 4) -> list[dict]:
+    """A PNG contact sheet: one row per clip (rows first .. first + count - 1 of
+    processed_137.csv), every `every`-th frame across; returns the rows drawn."""
+    from gesturegen.render import contact_sheet
+    from gesturegen.skeleton import frames_major
+
+    rows = read_rows(speaker_dir)
+    chosen = rows[first:first + count]
+    if not chosen:
+        raise ValueError(f"{Path(speaker_dir) / CSV_NAME}: has {len(rows)} clips (0.."
+                         f"{len(rows) - 1}); --clip {first} is out of range")
+    poses = [frames_major(read_clip(_clip_path(Path(speaker_dir), r["pose_fn"]))[0])
+             for r in chosen]
+    frames = min(len(p) for p in poses)
+    kp = np.concatenate([p[:frames] for p in poses])
+    contact_sheet(kp, out_png, every=every, columns=-(-frames // every), tile_height=240)
+    return chosen

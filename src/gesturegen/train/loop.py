@@ -88,7 +88,8 @@ def _build(o: TrainOptions, train_set):
         fixed, vae, vae_cfg = _vae_templates(o, train_set)
     net_kind = {"regression": "none", "sdt-bp": "bp", "frame-bp": "frame-bp",
                 "sdt-vae": "vae"}[o.recipe]
-    return GeneratorNet(gen, len(train_set), net_kind, fixed), gen, vae, vae_cfg
+    net = GeneratorNet(gen, len(train_set), net_kind, fixed, lambda_motion=o.motion_loss)
+    return net, gen, vae, vae_cfg
 
 
 def _optimizers(net, o: TrainOptions) -> dict:

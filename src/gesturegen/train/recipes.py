@@ -13,6 +13,17 @@ LAMBDA_TEMPLATE_KL = 0.1  # weight of KL(batch templates || N(0, 1)) (reference 
 LAMBDA_VAE_KL = 0.1  # weight of the VAE's KL term (reference POSE2POSE.LAMBDA_KL)
 
 
+def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 of the first and second frame differences (velocity and acceleration), summed.
+
+    Not in the paper: plain L1 on one-to-many data regresses to a slow mean motion; matching
+    the differences asks for the ground truth's speed and stroke shape as well (gesturegen's
+    `--motion-loss`, off by default)."""
+    vel_p, vel_g = pred[:, 1:] - pred[:, :-1], poses[:, 1:] - poses[:, :-1]
+    acc_p, acc_g = vel_p[:, 1:] - vel_p[:, :-1], vel_g[:, 1:] - vel_g[:, :-1]
+    return F.l1_loss(vel_p, vel_g) + F.l1_loss(acc_p, acc_g)
+
+
 def template_kl(codes: torch.Tensor) -> torch.Tensor | None:
     """KL(N(batch mean, batch var) || N(0, 1)) per dimension, averaged; None while degenerate.
 
@@ -30,9 +41,11 @@ def template_kl(codes: torch.Tensor) -> torch.Tensor | None:
 class GeneratorNet(nn.Module):
     """Generator plus its per-clip templates: learned (bp), fixed (vae) or none (regression)."""
 
-    def __init__(self, generator, num_clips: int, kind: str, fixed=None):
+    def __init__(self, generator, num_clips: int, kind: str, fixed=None,
+                 lambda_motion: float = 0.0):
         super().__init__()
         self.model = generator
+        self.lambda_motion = lambda_motion
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
         if kind in ("bp", "frame-bp"):
@@ -53,6 +66,9 @@ class GeneratorNet(nn.Module):
         l1 = F.l1_loss(pred.float(), poses)
         losses = {"l1": l1}
         loss = LAMBDA_REG * l1
+        if self.lambda_motion:
+            losses["motion"] = motion_l1(pred.float(), poses)
+            loss = loss + self.lambda_motion * losses["motion"]
         if self.kind in ("bp", "frame-bp"):
             kl = template_kl(code.float())
             if kl is not None:

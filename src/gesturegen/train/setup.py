@@ -44,6 +44,7 @@ class TrainOptions:
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     quiet: bool = False
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
+    motion_loss: float = 0.0  # weight of the velocity + acceleration L1 (0: the paper's loss)
 
 
 def check_options(o: TrainOptions) -> None:
@@ -62,6 +63,8 @@ def check_options(o: TrainOptions) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if o.batch_size < 1 or o.template_dim < 1 or not o.lr > 0 or not o.template_lr_scale > 0:
         raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
+    if not o.motion_loss >= 0:
+        raise ValueError(f"--motion-loss must be 0 or more, got {o.motion_loss}")
     if o.precision not in ("fp32", "bf16"):
         raise ValueError(f"unknown precision {o.precision!r}; use fp32 or bf16")
     if o.lr_schedule not in ("multistep", "none"):
