@@ -274,3 +274,39 @@ def test_format_table_has_a_column_per_row_and_a_unit_per_line():
     assert len(lines) == 2 + len(set(model) | set(R.OLIVER))
     only = R.format_table({"a": {"beat_z": 2.0}}, keys=["beat_z"]).splitlines()
     assert len(only) == 3 and only[2].split() == ["beat_z", "z", "2.00"]
+
+
+def test_analyze_cli_prints_the_table_and_writes_json(tmp_path):
+    import json
+
+    import soundfile as sf
+    from click.testing import CliRunner
+
+    from gesturegen.cli import main
+    from gesturegen.writers import read_keypoints, write_keypoints
+
+    f = 60
+    path = 40 * np.stack([np.sin(np.arange(f) / 3), np.cos(np.arange(f) / 5)], axis=1)
+    write_keypoints(tmp_path / "take.json", move_wrist(body(f), 4, path), {"fps": FPS})
+    wave, _ = envelope_wave(4.0)
+    sf.write(tmp_path / "speech.wav", wave, SR)
+    out = tmp_path / "res" / "realism.json"
+    r = CliRunner().invoke(main, ["analyze", str(tmp_path / "take.json"), "--audio",
+                                  str(tmp_path / "speech.wav"), "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    header = r.output.splitlines()[1].split()
+    assert header == ["measure", "unit", "take", "Oliver", "goal"]
+    assert "lip_energy_r" in r.output and "goals met:" in r.output
+    doc = json.loads(out.read_text())
+    kp, _ = read_keypoints(tmp_path / "take.json")
+    from gesturegen.audio import load_audio
+    expected = R.measures(kp, load_audio(tmp_path / "speech.wav"))
+    assert doc["format"] == "gesturegen-realism" and doc["num_frames"] == f
+    for k, v in expected.items():
+        assert (doc["measures"][k] is None) if math.isnan(v) else doc["measures"][k] == \
+            pytest.approx(v), k
+    assert {g["key"] for g in doc["goals"]} == {k for k, _, _ in R.GOALS}
+    r = CliRunner().invoke(main, ["analyze", str(tmp_path / "take.json")])
+    assert r.exit_code == 0 and "beat_z" not in r.output and "no audio" in r.output
+    r = CliRunner().invoke(main, ["analyze", str(tmp_path / "missing.json")])
+    assert r.exit_code == 1 and r.output.startswith("error:") and "missing.json" in r.output
