@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ from click.testing import CliRunner
 import gesturegen
 from gesturegen import evaluate as ev
 from gesturegen import plots
+from gesturegen import realism
 from gesturegen import skeleton as sk
 from gesturegen.cli import main
 
@@ -198,6 +200,8 @@ def test_a_model_that_returns_the_ground_truth_scores_zero(world, monkeypatch):
     gt = res["ground_truth"]
     assert row["bc"] == pytest.approx(gt["bc"]) and row["l1_div"] == pytest.approx(gt["l1_div"])
     assert res["data"]["num_clips"] == N_CLIPS and res["data"]["scale_factor"] == 1.5
+    for key, value in gt["motion"].items():  # measured in shoulder widths: the scale drops out
+        assert row["motion"][key] == pytest.approx(value, rel=1e-4, abs=1e-6, nan_ok=True), key
 
 
 def test_evaluate_cli_two_models_table_json_csv(world, tmp_path):
@@ -219,6 +223,27 @@ def test_evaluate_cli_two_models_table_json_csv(world, tmp_path):
     lines = list(csv.DictReader(out.with_suffix(".csv").open()))
     assert [x["model"] for x in lines] == ["vae_model", "plain_model", "(ground truth)"]
     assert float(lines[0]["l2"]) == pytest.approx(res["rows"][0]["l2"])
+    check_motion_table(r.output, res, world["speaker"])
+
+
+def check_motion_table(output, res, speaker):
+    """The motion table is printed, and its ground-truth row is realism's summary of the
+    evaluated clips, each put back into the 137-point layout by hand."""
+    table = output[output.index("motion (gesturegen.realism"):].splitlines()[1:]
+    assert table[0].split() == ["measure", "unit", "vae_model", "plain_model", "(ground",
+                                "truth)", "Oliver"]
+    assert any(x.startswith("speed_mean") and "2.65" in x for x in table)
+    gt, audio, _ = ev.load_clips(speaker, "test", 5)  # the 5 clips the command evaluated
+    kp = np.zeros(gt.shape[:2] + (137, 3))
+    kp[:, :, sk.KEEP_121, :2] = gt
+    kp[:, :, sk.KEEP_121, 2] = 1.0
+    expected = realism.summarize([realism.measures(k, a) for k, a in zip(kp, audio)])
+    got = res["ground_truth"]["motion"]
+    assert set(got) == set(expected) and math.isfinite(expected["speed_mean"])
+    for key, value in expected.items():
+        assert got[key] is None if math.isnan(value) else got[key] == pytest.approx(value), key
+    for row in res["rows"]:
+        assert set(row["motion"]) == set(expected) and row["motion"]["speed_mean"] >= 0
 
 
 def test_evaluate_bad_inputs(world, tmp_path):

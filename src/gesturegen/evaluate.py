@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen import metrics as M
+from gesturegen import realism
 from gesturegen import skeleton as sk
 
 CLIP_FRAMES = 64  # frames per SDT clip and per template-encoder input
@@ -240,6 +241,7 @@ def score(pred: np.ndarray, gt: np.ndarray, audio, gt_codes=None, extractor=None
         "sample_diversity": float(np.mean([M.sample_diversity(pred[:, i]) for i in
                                            range(pred.shape[1])])) if k > 1 else None,
         "jitter": M.jitter(flat),
+        "motion": motion_summary(flat, [audio[i % len(gt)] for i in range(len(flat))], fps),
     }
     if extractor is not None and gt_codes is not None:
         mu, lv = extractor.encode(flat)
@@ -266,7 +268,24 @@ def ground_truth_row(gt, audio, fps: float = 15.0) -> dict:
             "bc_mismatched_audio": _nanmean([
                 M.beat_consistency(c, audio[(i + shift) % len(gt)], fps, reference_speed=ref)
                 for i, c in enumerate(gt)]),
-            "l1_div": M.l1_diversity(gt), "sample_diversity": None, "jitter": M.jitter(gt)}
+            "l1_div": M.l1_diversity(gt), "sample_diversity": None, "jitter": M.jitter(gt),
+            "motion": motion_summary(gt, audio, fps)}
+
+
+def as_keypoints(rel: np.ndarray) -> np.ndarray:
+    """Comparison-space clips (..., F, 121, 2) -> (..., F, 137, 3) pixel keypoints (neck at the
+    origin, c = 1 on the produced points, 0 elsewhere): the realism measures' input."""
+    kp = np.zeros(rel.shape[:-2] + (sk.NUM_KEYPOINTS, 3))
+    kp[..., sk.KEEP_121, :2] = rel
+    kp[..., sk.KEEP_121, 2] = 1.0
+    kp[..., sk.NECK, 2] = 1.0
+    return kp
+
+
+def motion_summary(clips: np.ndarray, audio, fps: float = 15.0) -> dict:
+    """Realism measures (gesturegen.realism) of each clip with its audio, averaged over clips."""
+    return realism.summarize(realism.measures(kp, a, fps=fps)
+                             for kp, a in zip(as_keypoints(clips), audio))
 
 
 def _first_scale(models) -> float:
@@ -360,7 +379,21 @@ def format_table(result: dict) -> str:
         out.append(f"BC chance level (ground truth against another clip's audio): {chance:.3f}")
     out.append(f"FTD extractor: {ex['name']} (template_encoder.onnx sha256 {ex['sha256'][:12]})"
                if ex else "FTD extractor: none (no template encoder; pass --vae)")
+    if "motion" in truth:
+        out += ["", "motion (gesturegen.realism, mean over the clips; Oliver: the paper's "
+                    "released model)", motion_table(result)]
     return "\n".join(out)
+
+
+def motion_table(result: dict) -> str:
+    """The realism measures: one column per model, the ground truth's and Oliver's beside."""
+    columns = {}
+    for i, r in enumerate(result["rows"]):
+        name = r["model"] if r["model"] not in columns else f"{r['model']} ({i + 1})"
+        columns[name] = r.get("motion") or {}
+    columns["(ground truth)"] = result["ground_truth"].get("motion") or {}
+    columns["Oliver"] = realism.OLIVER
+    return realism.format_table(columns)
 
 
 def _plain(obj):
