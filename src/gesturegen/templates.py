@@ -1,4 +1,10 @@
-"""Template vectors: sampled from N(0, I), a row of templates.npy, a mix of rows, or by example."""
+"""Template vectors: a seeded draw, a row of templates.npy, a mix of rows, or by example.
+
+A seed draws from where the generator's templates live: a Gaussian fitted to the bundle's
+learned templates (templates.npy: mean and a Ledoit-Wolf-shrunk covariance, so 12 templates
+in 32 dimensions still give a full-rank, well-conditioned Gaussian), or N(0, I) for a bundle
+without them. The same seed gives the same standard-normal draw z either way: x = m + C^(1/2) z.
+"""
 
 from __future__ import annotations
 
@@ -15,11 +21,50 @@ class TemplateError(ValueError):
     """A template option that does not fit the model (the CLI reports it as a usage error)."""
 
 
-def sample(seed: int, dim: int) -> np.ndarray:
-    """N(0, I) draw of shape (dim,) from `seed` (numpy's default_rng, stable across platforms)."""
+def sample(seed: int, dim: int, templates: np.ndarray | None = None) -> np.ndarray:
+    """A (dim,) template drawn with `seed` (numpy's default_rng, stable across platforms):
+    from ``fit_gaussian(templates)`` when the model has 2 or more learned templates, else
+    from N(0, I)."""
     if seed is None or int(seed) < 0:
         raise TemplateError(f"seed must be a non-negative integer, got {seed}")
-    return np.random.default_rng(int(seed)).standard_normal(dim).astype(np.float32)
+    z = np.random.default_rng(int(seed)).standard_normal(dim)
+    fitted = fit_gaussian(templates, dim)
+    if fitted is None:
+        return z.astype(np.float32)
+    mean, root = fitted
+    return (mean + root @ z).astype(np.float32)
+
+
+def fit_gaussian(templates: np.ndarray | None, dim: int | None = None):
+    """(mean, symmetric square root of the covariance) of the learned templates (N, dim), or
+    None where they cannot define one (no table, fewer than 2 rows, no spread).
+
+    The covariance is Ledoit-Wolf shrunk: C = (1 - a) S + a (tr S / d) I, S the maximum-
+    likelihood covariance and a in [0, 1] their estimate of the intensity that minimises the
+    expected squared error (Ledoit & Wolf 2004, "A well-conditioned estimator for large-
+    dimensional covariance matrices"); a grows as N shrinks against d, and tr C = tr S, so
+    draws keep the templates' overall scale.
+    """
+    if templates is None or len(templates) < 2:
+        return None
+    x = np.asarray(templates, dtype=np.float64)
+    if x.ndim != 2 or (dim is not None and x.shape[1] != dim):
+        raise TemplateError(f"templates.npy has shape {x.shape}, expected (N, {dim}); "
+                            f"re-export the model")
+    n, d = x.shape
+    mean = x.mean(axis=0)
+    xc = x - mean
+    s = xc.T @ xc / n
+    mu = np.trace(s) / d
+    if not mu > 0:
+        return None
+    target_dist = ((s - mu * np.eye(d)) ** 2).sum()  # ||S - mu I||_F^2
+    # (1/N^2) sum_k ||x_k x_k^T - S||_F^2, the noise in S, as sum_k |x_k|^4 - N ||S||_F^2.
+    noise = ((xc ** 2).sum(axis=1) ** 2).sum() / n ** 2 - (s ** 2).sum() / n
+    a = 1.0 if target_dist <= 0 else min(1.0, noise / target_dist)
+    cov = (1.0 - a) * s + a * mu * np.eye(d)
+    w, v = np.linalg.eigh(cov)
+    return mean, (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
 
 
 def from_index(templates: np.ndarray | None, k: int) -> np.ndarray:
