@@ -310,3 +310,13 @@ def test_analyze_cli_prints_the_table_and_writes_json(tmp_path):
     assert r.exit_code == 0 and "beat_z" not in r.output and "no audio" in r.output
     r = CliRunner().invoke(main, ["analyze", str(tmp_path / "missing.json")])
     assert r.exit_code == 1 and r.output.startswith("error:") and "missing.json" in r.output
+
+
+def test_realism_and_analyze_never_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['torch'] = None; import gesturegen.realism, "
+            "gesturegen.cli.analyze; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
