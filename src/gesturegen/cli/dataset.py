@@ -73,13 +73,18 @@ def presets():
 @click.argument("speaker_dir", type=click.Path())
 @click.pass_context
 def stats(ctx, speaker_dir):
-    """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json."""
+    """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json,
+    with the motion-realism measures of its clips beside the paper's Oliver model's (and its
+    posture against the real speaker a `--like` set was made like)."""
+    from gesturegen.data.report import dataset_report, format_report
     from gesturegen.data.stats import compute_stats, write_stats
 
     result = compute_stats(speaker_dir)
-    path = write_stats(speaker_dir, result)
+    report = dataset_report(speaker_dir)
+    path = write_stats(speaker_dir, dict(result, report=report))
     _say(ctx, f"{path}: {result['num_clips']} training clips, shoulder width "
               f"{result['shoulder_width']:.1f} px, scale factor {result['scale_factor']:.4f}")
+    click.echo(format_report(report))
 
 
 @dataset.command(name="import")

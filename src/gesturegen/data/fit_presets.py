@@ -28,6 +28,7 @@ from gesturegen.writers import atomic_path
 
 FIT_CLIPS = 36
 ITERATIONS = 10
+JACOBIAN_EVERY = 3  # iterations between finite-difference Jacobians
 STEP = 0.5  # finite-difference step in parameter units (degrees, or 1/100 of a gain)
 SPEED_GOAL = 2.75  # % SW per frame: inside the 2-3.5 of issue 9, near Oliver's 2.65
 STROKE_GOAL = 0.22  # Oliver's share of stroke frames
@@ -57,7 +58,8 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["rest"] = [x[0:4].tolist(), x[4:8].tolist()]
     p["lift"] = [x[8:12].tolist(), x[12:16].tolist()]
     p["rest_var"] = (np.asarray(base["rest_var"]) * abs(x[16]) / 100).tolist()
-    p["spread"] = (np.asarray(base["spread"]) * max(abs(x[17]) / 100, 0.5)).tolist()
+    p["spread"] = [(np.asarray(base["spread"][s]) * max(abs(x[i]) / 100, 0.5)).tolist()
+                   for s, i in ((0, 17), (1, 30))]
     p["neck_length"] = float(x[18]) / 1000.0
     p["face_scale"] = float(x[19]) / 100.0
     p["head_yaw"] = float(x[20])
@@ -73,7 +75,7 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
 def _start(base: dict) -> np.ndarray:
     return np.array(base["rest"][0] + base["rest"][1] + base["lift"][0] + base["lift"][1]
                     + [100, 100, 1000 * base["neck_length"], 100, 0, 0, 0, 0, 0, 100, 100,
-                       100, 100, 100],
+                       100, 100, 100, 100],
                     np.float64)
 
 
@@ -87,7 +89,7 @@ def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
     sw = real["shoulder_width"]
     mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.01).ravel()
     arms = [1, 2, 3, 4, 5, 6]
-    std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.05).ravel()
+    std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.03).ravel()
     width = lambda m: np.linalg.norm(m[9] - m[25])  # noqa: E731 - face contour ends
     face_err = [np.log(width(syn["mean"]) / width(real["mean"])) / 0.02]
     hands = []
@@ -131,7 +133,7 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print) -> dict:
     r = _residuals(_simulate(_unpack(x, base), bank), real)
     damping, jac = 1.0, None
     for it in range(iterations):
-        if jac is None or it == iterations // 2:  # Broyden updates in between
+        if it % JACOBIAN_EVERY == 0:  # Broyden updates in between
             jac = _jacobian(x, r, base, bank, real)
         h = jac.T @ jac
         while True:
@@ -170,11 +172,12 @@ def main(argv=None) -> None:
     unknown = [n for n in names if n not in sp.real_speakers()]
     if unknown:
         raise SystemExit(f"unknown speakers {unknown}; the statistics have {sp.real_speakers()}")
+    with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
+        new = dict(pool.map(_fit_one, names))
+    # Read what is there only now, so fits of other speakers running beside this one are kept.
     fitted = dict(json.loads(sp.PRESETS_FILE.read_text())["presets"]) \
         if sp.PRESETS_FILE.is_file() else {}
-    with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
-        for name, params in pool.map(_fit_one, names):
-            fitted[name] = params
+    fitted.update(new)
     fitted[sp.GENERIC] = _generic(fitted)
     doc = {"format": "gesturegen-speaker-presets", "version": 1,
            "note": "fitted by python -m gesturegen.data.fit_presets", "presets": fitted}
