@@ -272,20 +272,11 @@ def ground_truth_row(gt, audio, fps: float = 15.0) -> dict:
             "motion": motion_summary(gt, audio, fps)}
 
 
-def as_keypoints(rel: np.ndarray) -> np.ndarray:
-    """Comparison-space clips (..., F, 121, 2) -> (..., F, 137, 3) pixel keypoints (neck at the
-    origin, c = 1 on the produced points, 0 elsewhere): the realism measures' input."""
-    kp = np.zeros(rel.shape[:-2] + (sk.NUM_KEYPOINTS, 3))
-    kp[..., sk.KEEP_121, :2] = rel
-    kp[..., sk.KEEP_121, 2] = 1.0
-    kp[..., sk.NECK, 2] = 1.0
-    return kp
-
-
 def motion_summary(clips: np.ndarray, audio, fps: float = 15.0) -> dict:
-    """Realism measures (gesturegen.realism) of each clip with its audio, averaged over clips."""
-    return realism.summarize(realism.measures(kp, a, fps=fps)
-                             for kp, a in zip(as_keypoints(clips), audio))
+    """Realism measures (gesturegen.realism) of each comparison-space clip (N, F, 121, 2), as
+    (F, 137, 3) keypoints with the neck at the origin, with its audio; mean over the clips."""
+    kp = sk.frames_major(sk.to_absolute(np.swapaxes(clips, -1, -2), np.zeros(2)))
+    return realism.summarize(realism.measures(k, a, fps=fps) for k, a in zip(kp, audio))
 
 
 def _first_scale(models) -> float:
