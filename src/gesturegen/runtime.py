@@ -247,7 +247,8 @@ class Model:
             vec, meta = self._template_from(template_from)
         else:
             seed = 0 if seed is None else int(seed)
-            vec, meta = templates.sample(seed, cfg.template_dim), {"mode": "sample", "seed": seed}
+            vec = templates.sample(seed, cfg.template_dim, self.templates)  # where they live
+            meta = {"mode": "sample", "seed": seed}
         meta["vector"] = [round(float(v), 6) for v in vec]
         return vec, meta
 

@@ -27,12 +27,13 @@ from gesturegen.data.synthetic import sample_style, simulate_clip
 from gesturegen.writers import atomic_path
 
 FIT_CLIPS = 36
-ITERATIONS = 10
+ITERATIONS = 12
 JACOBIAN_EVERY = 3  # iterations between finite-difference Jacobians
 STEP = 0.5  # finite-difference step in parameter units (degrees, or 1/100 of a gain)
 SPEED_GOAL = 2.75  # % SW per frame: inside the 2-3.5 of issue 9, near Oliver's 2.65
 STROKE_GOAL = 0.22  # Oliver's share of stroke frames
 HAND_SHAPE_GOAL = 36.0  # %, between the 30 asked for and Oliver's 41
+UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies stay under 5
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 
 
@@ -87,7 +88,7 @@ def _simulate(params: dict, bank) -> np.ndarray:
 def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
     syn = sp.pose_moments(poses)
     sw = real["shoulder_width"]
-    mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.01).ravel()
+    mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.005).ravel()
     arms = [1, 2, 3, 4, 5, 6]
     std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.03).ravel()
     width = lambda m: np.linalg.norm(m[9] - m[25])  # noqa: E731 - face contour ends
@@ -99,12 +100,14 @@ def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
                         - (real["mean"][tips] - real["mean"][root])) / sw / 0.02).ravel())
     motion = _motion(poses)
     motion_err = [(motion[0] - SPEED_GOAL) / 0.1, (motion[1] - STROKE_GOAL) / 0.015,
-                  (motion[2] - HAND_SHAPE_GOAL) / 2.0]
+                  (motion[2] - HAND_SHAPE_GOAL) / 2.0,
+                  max(0.0, motion[3] - UPPER_ARM_CV) / 0.1]  # one-sided: bones look rigid
     return np.concatenate([mean_err, std_err, face_err, hands, motion_err])
 
 
-def _motion(poses: np.ndarray) -> tuple[float, float, float]:
-    """Mean wrist speed (% SW / frame), stroke fraction and hand shape variation (%)."""
+def _motion(poses: np.ndarray) -> tuple[float, float, float, float]:
+    """Mean wrist speed (% SW / frame), stroke fraction, hand shape variation (%) and the
+    coefficient of variation of the upper arms' 2D length (%)."""
     kp = poses.transpose(0, 1, 3, 2)[..., :2]  # N, F, 137, 2
     sw = np.linalg.norm(kp[:, :, 2] - kp[:, :, 5], axis=-1).mean(1)[:, None, None]
     v = np.linalg.norm(np.diff(kp[:, :, [4, 7]], axis=1), axis=-1) / sw * 100
@@ -113,7 +116,9 @@ def _motion(poses: np.ndarray) -> tuple[float, float, float]:
         rel = kp[:, :, h0 + 1:h0 + 21] - kp[:, :, h0:h0 + 1]
         dev = np.linalg.norm(rel - rel.mean(1, keepdims=True), axis=-1).mean((1, 2))
         shape.append(dev / np.linalg.norm(rel, axis=-1).mean((1, 2)) * 100)
-    return float(v.mean()), float((v.max(-1) > 5).mean()), float(np.mean(shape))
+    upper = [np.linalg.norm(kp[:, :, a] - kp[:, :, b], axis=-1) for a, b in ((2, 3), (5, 6))]
+    cv = np.mean([(u.std(1) / u.mean(1)).mean() * 100 for u in upper])
+    return float(v.mean()), float((v.max(-1) > 5).mean()), float(np.mean(shape)), float(cv)
 
 
 def _jacobian(x, r, base, bank, real) -> np.ndarray:

@@ -1,0 +1,105 @@
+"""Does a model gesture like a person? The default-model goals, measured on real speech.
+
+    python docs/realism_check.py --model default speech1.wav [speech2.flac ...] [--json out]
+
+For each recording: the realism measures of seed 0's take (gesturegen.realism) and the seed
+diversity over --seeds takes; then, over all of them, the goals of realism.GOALS met or not,
+and the canvas and clip-end checks: no produced point off the canvas for 12 evenly spaced
+learned templates or any seed, the last frames' wrist speed against the clip's median, and a
+still body with a shut mouth on silence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+import gesturegen
+from gesturegen import realism
+from gesturegen.audio import SAMPLE_RATE, load_audio
+
+END_FRAMES = 8  # frames at a clip's end whose wrist speed is compared with the median
+SILENCE_S = 5.0  # seconds of near-silence for the stillness check
+
+
+def off_canvas(kp: np.ndarray, canvas) -> int:
+    """Produced points (c > 0) outside the canvas, counted over frames."""
+    xy, c = kp[..., :2], kp[..., 2] > 0
+    out = (xy[..., 0] < 0) | (xy[..., 0] > canvas[0]) | (xy[..., 1] < 0) | (xy[..., 1] > canvas[1])
+    return int((out & c).sum())
+
+
+def wrist_speed(kp: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(kp[:, [4, 7], :2], axis=0), axis=-1).mean(-1)
+
+
+def end_jerk(kp: np.ndarray) -> float:
+    """Largest wrist speed of the last END_FRAMES frames over the clip's median speed."""
+    v = wrist_speed(kp)
+    return float(v[-END_FRAMES:].max() / max(np.median(v), 1e-9))
+
+
+def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12) -> dict:
+    model = gesturegen.load_model(model_name)
+    canvas = model.config.canvas
+    report = {"model": model_name, "recordings": [], "off_canvas": {}}
+    for path in paths:
+        wave = load_audio(path)
+        takes = [model.synthesize(wave, seed=s)[0] for s in range(seeds)]
+        m = realism.measures(takes[0], audio=wave)
+        m["diversity"] = realism.diversity(takes)
+        m["end_jerk"] = max(end_jerk(t) for t in takes)
+        report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,
+                                     "measures": m})
+        report["off_canvas"][f"{path} seeds"] = sum(off_canvas(t, canvas) for t in takes)
+    n = 0 if model.templates is None else len(model.templates)
+    wave = load_audio(paths[0])
+    for k in np.linspace(0, n - 1, templates).round().astype(int) if n else []:
+        kp = model.synthesize(wave, template_index=int(k))[0]
+        report["off_canvas"][f"template {k}"] = off_canvas(kp, canvas)
+    rng = np.random.default_rng(0)
+    hush = (rng.normal(0, 1e-4, int(SILENCE_S * SAMPLE_RATE))).astype(np.float32)
+    kp = model.synthesize(hush, seed=0)[0]
+    sw = np.linalg.norm(kp[:, 2, :2] - kp[:, 5, :2], axis=-1).mean()
+    gap = np.linalg.norm(kp[:, 87, :2] - kp[:, 91, :2], axis=-1) * 320.0 / sw
+    report["silence"] = {"wrist_speed": float(wrist_speed(kp).mean() / sw * 100),
+                         "mouth_closed": float((gap < 3.0).mean())}
+    summary = realism.summarize([r["measures"] for r in report["recordings"]])
+    long = [r["measures"]["beat_z"] for r in report["recordings"] if r["seconds"] >= 60]
+    summary["beat_z"] = float(np.mean(long)) if long else math.nan  # goal: a minute or more
+    report["summary"] = summary
+    report["goals"] = realism.check_goals(summary)
+    return report
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("audio", nargs="+")
+    ap.add_argument("--model", default="default")
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    report = check(args.model, args.audio, args.seeds)
+    rows = {r["file"].rsplit("/", 1)[-1][:18]: r["measures"] for r in report["recordings"]}
+    rows["Oliver"] = realism.OLIVER
+    print(realism.format_table(rows))
+    print("\ngoals (recordings averaged; beat_z over recordings of a minute or more):")
+    for key, value, goal, met in report["goals"]:
+        print(f"  {key:20s} {value:8.3f}  {goal:8s} {'-' if met is None else 'yes' if met else 'NO'}")
+    bad = {k: v for k, v in report["off_canvas"].items() if v}
+    print(f"off-canvas points: {sum(report['off_canvas'].values())} ({bad or 'none'})")
+    jerk = max(r["measures"]["end_jerk"] for r in report["recordings"])
+    print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median")
+    s = report["silence"]
+    print(f"silence: wrist speed {s['wrist_speed']:.2f} % SW/frame, mouth closed in "
+          f"{100 * s['mouth_closed']:.0f} % of frames")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(report, f, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()
