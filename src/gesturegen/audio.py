@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import io
 import os
+import subprocess
+import tempfile
+import threading
 from functools import lru_cache
 
 import numpy as np
@@ -18,11 +22,12 @@ N_MELS = 80  # mel bands
 CLIP_FRAMES = 64  # pose frames in one training clip (4.27 s)
 CLIP_SAMPLES = 68267  # audio samples in one training clip (64 / 15 s at 16 kHz, rounded up)
 MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+FFMPEG_BLOCK = 1 << 16  # bytes read from ffmpeg at a time (1 s of 16 kHz float32)
 
 __all__ = [
     "SAMPLE_RATE", "FPS", "N_FFT", "WIN_LENGTH", "HOP_LENGTH", "F_MIN", "F_MAX", "N_MELS",
     "CLIP_FRAMES", "CLIP_SAMPLES", "MIN_SAMPLES",
-    "load_audio", "validate_wave", "num_frames", "mel_spectrogram", "mel_filterbank",
+    "load_audio", "resample", "ffmpeg_exe", "validate_wave", "num_frames", "mel_spectrogram", "mel_filterbank",
 ]
 
 
@@ -49,44 +54,178 @@ def validate_wave(wave, name: str = "audio") -> np.ndarray:
     return wave
 
 
-def _read(path: str) -> tuple[np.ndarray, int]:
-    """Read any file libsndfile understands as (frames, channels) float32 plus its rate."""
+def ffmpeg_exe() -> str:
+    """Path of the ffmpeg binary that imageio-ffmpeg ships (no system ffmpeg needed)."""
+    try:
+        import imageio_ffmpeg  # runtime dependency, only needed for what libsndfile cannot read
+    except ImportError as e:
+        raise RuntimeError("imageio-ffmpeg is not installed; pip install imageio-ffmpeg") from e
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError as e:
+        raise RuntimeError(f"imageio-ffmpeg found no ffmpeg binary: {e}") from e
+
+
+def _ffmpeg_decode(source, name: str, data: bytes | None = None) -> np.ndarray:
+    """Decode any audio or video ffmpeg reads to 16 kHz mono float32, read as a stream.
+
+    `source` is a path, or "pipe:0" with `data` (bytes) or a file object's descriptor fed to
+    ffmpeg's stdin. ffmpeg downmixes and resamples (soxr) itself, so the whole file at its
+    own rate and channel count is never in memory: only the 64 kB/s result is.
+    """
+    stdin = subprocess.PIPE if data is not None else (source if not isinstance(
+        source, (str, bytes)) else subprocess.DEVNULL)
+    url = source if isinstance(source, str) else "pipe:0"
+    cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-i", url, "-map", "0:a:0",
+           "-ac", "1", "-ar", str(SAMPLE_RATE), "-af", "aresample=resampler=soxr",
+           "-f", "f32le", "pipe:1"]
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdin=stdin, stdout=subprocess.PIPE, stderr=err)
+        feeder = None
+        if data is not None:  # a thread feeds stdin so neither pipe can fill up and stall
+            feeder = threading.Thread(target=_feed, args=(proc.stdin, data), daemon=True)
+            feeder.start()
+        buf = bytearray()
+        try:
+            while True:
+                block = proc.stdout.read(FFMPEG_BLOCK)
+                if not block:
+                    break
+                buf += block
+        finally:
+            proc.stdout.close()
+            rc = proc.wait()
+            if feeder is not None:
+                feeder.join()
+        if rc != 0:
+            err.seek(0)
+            lines = err.read().decode("utf-8", "replace").strip().splitlines()
+            reason = lines[-1] if lines else f"exit status {rc}"
+            raise ValueError(f"{name}: not readable as audio or video ({reason}); give a "
+                             f"file with an audio stream that ffmpeg decodes")
+    wave = np.frombuffer(buf, dtype=np.float32, count=len(buf) // 4)
+    if wave.size == 0:
+        raise ValueError(f"{name}: holds no audio samples")
+    return wave
+
+
+def _feed(pipe, data: bytes) -> None:
+    try:
+        pipe.write(data)
+    except (BrokenPipeError, OSError):
+        pass  # ffmpeg stopped reading; its exit status says why
+    finally:
+        try:
+            pipe.close()
+        except OSError:
+            pass
+
+
+def _read_soundfile(source, name: str):
+    """(frames, channels) float32 and rate through libsndfile, or None if it cannot read it."""
     import soundfile as sf  # runtime dependency; imported here to keep `import gesturegen` light
 
+    try:
+        data, sr = sf.read(source, dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError):
+        return None  # not a format libsndfile knows: ffmpeg gets the next try
+    return data, int(sr)
+
+
+def _check_path(path: str) -> None:
     if not os.path.exists(path):
         raise ValueError(f"{path}: audio file not found")
     if os.path.isdir(path):
         raise ValueError(f"{path}: is a folder, expected an audio file")
-    if os.path.getsize(path) == 0:
+    if os.path.isfile(path) and os.path.getsize(path) == 0:
         raise ValueError(f"{path}: audio file is empty (0 bytes)")
-    try:
-        data, sr = sf.read(path, dtype="float32", always_2d=True)
-    except (sf.LibsndfileError, RuntimeError, TypeError) as e:
-        reason = getattr(e, "error_string", None) or str(e)  # libsndfile's text, without the path
-        raise ValueError(
-            f"{path}: not readable as audio ({reason}); use wav, flac, ogg or mp3") from e
-    return data, int(sr)
 
 
-def load_audio(path) -> np.ndarray:
-    """Load an audio file as float32 mono at 16 kHz (downmixed, soxr HQ resampled), validated."""
+def _to_mono_16k(data: np.ndarray, sr: int, name: str) -> np.ndarray:
+    """(frames, channels) at sr -> validated 16 kHz mono float32 (soxr HQ)."""
     import soxr
 
-    path = os.fspath(path)
-    data, sr = _read(path)
     if data.size == 0:
-        raise ValueError(f"{path}: audio file holds no samples")
+        raise ValueError(f"{name}: audio file holds no samples")
     if not np.all(np.isfinite(data)):
-        raise ValueError(f"{path}: audio has NaN or Inf samples; re-export the file")
+        raise ValueError(f"{name}: audio has NaN or Inf samples; re-export the file")
     # Check length before resampling so a tiny file gets the duration message, not a soxr error.
     if data.shape[0] * FPS < sr:
         raise ValueError(
-            f"{path}: audio is {data.shape[0] / sr:.4f} s long, shorter than one pose frame "
+            f"{name}: audio is {data.shape[0] / sr:.4f} s long, shorter than one pose frame "
             f"(1/{FPS} s); give a longer file")
     mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
     if sr != SAMPLE_RATE:
         mono = soxr.resample(mono, sr, SAMPLE_RATE, quality="HQ")
-    return validate_wave(mono, path)
+    return validate_wave(mono, name)
+
+
+def resample(wave, sample_rate: int, name: str = "audio") -> np.ndarray:
+    """A mono wave at `sample_rate` Hz -> validated float32 at 16 kHz."""
+    wave = np.asarray(wave)
+    if wave.ndim != 1:
+        raise ValueError(f"{name}: expected a mono 1-D wave, got shape {wave.shape}; downmix first")
+    if int(sample_rate) <= 0:
+        raise ValueError(f"{name}: sample_rate must be a positive number of Hz, got {sample_rate}")
+    if int(sample_rate) == SAMPLE_RATE:
+        return validate_wave(wave, name)
+    if not np.issubdtype(wave.dtype, np.number):
+        raise ValueError(f"{name}: audio samples must be numbers, got dtype {wave.dtype}")
+    return _to_mono_16k(np.asarray(wave, np.float32)[:, None], int(sample_rate), name)
+
+
+def load_audio(source, name: str | None = None) -> np.ndarray:
+    """Audio as float32 mono at 16 kHz (downmixed, soxr HQ resampled), validated.
+
+    `source` is a path (any audio or video file: libsndfile first, else the bundled ffmpeg;
+    a FIFO or device is read once, by ffmpeg), the file's bytes, or a binary file object
+    (`sys.stdin.buffer` works). `name` is what errors call it [default: the path].
+    """
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        name = name or "audio bytes"
+        data = bytes(source)
+        if not data:
+            raise ValueError(f"{name}: empty (0 bytes)")
+        got = _read_soundfile(io.BytesIO(data), name)
+        return _to_mono_16k(*got, name) if got else validate_wave(
+            _ffmpeg_decode("pipe:0", name, data=data), name)
+    if hasattr(source, "read"):
+        return _load_file_object(source, name or getattr(source, "name", None) or "audio stream")
+    if isinstance(source, str) and source == "-":
+        import sys
+
+        return _load_file_object(sys.stdin.buffer, name or "standard input")
+    path = os.fspath(source)
+    name = name or path
+    _check_path(path)
+    if not os.path.isfile(path):  # a FIFO or device: opened once, by ffmpeg, never re-read
+        return validate_wave(_ffmpeg_decode(path, name), name)
+    got = _read_soundfile(path, name)
+    return _to_mono_16k(*got, name) if got else validate_wave(_ffmpeg_decode(path, name), name)
+
+
+def _load_file_object(f, name: str) -> np.ndarray:
+    if not isinstance(f, io.IOBase) and not hasattr(f, "fileno"):
+        return load_audio(f.read(), name)
+    seekable = getattr(f, "seekable", lambda: False)()
+    if seekable:
+        start = f.tell()
+        got = _read_soundfile(f, name)
+        if got:
+            return _to_mono_16k(*got, name)
+        f.seek(start)
+    try:
+        fd = f.fileno()
+    except (OSError, AttributeError, io.UnsupportedOperation):
+        fd = None
+    if fd is None or isinstance(f, io.TextIOBase):
+        data = f.read()
+        if isinstance(data, str):
+            raise ValueError(f"{name}: opened in text mode; open audio in binary mode ('rb')")
+        return load_audio(data, name)
+    if seekable:
+        os.lseek(fd, f.tell(), os.SEEK_SET)  # ffmpeg reads the descriptor, not Python's buffer
+    return validate_wave(_ffmpeg_decode(fd, name), name)
 
 
 def _hz_to_mel(f):

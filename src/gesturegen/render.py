@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import fcntl
 import os
 import re
 import subprocess
@@ -14,7 +13,12 @@ import cv2
 import numpy as np
 
 from gesturegen import skeleton
-from gesturegen.audio import SAMPLE_RATE, load_audio  # 16 kHz: the rate of waves given as arrays
+from gesturegen.audio import SAMPLE_RATE, ffmpeg_exe, load_audio  # 16 kHz: waves given as arrays
+
+try:
+    import fcntl  # POSIX only; used to enlarge the pipe to ffmpeg, an optimisation
+except ImportError:  # Windows
+    fcntl = None
 
 DEFAULT_SIZE = (1280, 720)  # px (width, height), the canvas keypoints are made for
 REFERENCE_HEIGHT = 720  # px; line widths below are for this height and scale with it
@@ -31,18 +35,6 @@ PIPE_SIZE = 1 << 20  # bytes; a larger pipe lets ffmpeg read a whole frame per w
 X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "23", "-pix_fmt", "yuv420p"]
 AAC_ARGS = ["-c:a", "aac", "-b:a", "128k"]
 STDERR_TAIL = 1500  # characters of ffmpeg's stderr quoted in an error
-
-
-def ffmpeg_exe() -> str:
-    """Path of the ffmpeg binary that imageio-ffmpeg ships (no system ffmpeg needed)."""
-    try:
-        import imageio_ffmpeg
-    except ImportError as e:
-        raise RuntimeError("imageio-ffmpeg is not installed; pip install imageio-ffmpeg") from e
-    try:
-        return imageio_ffmpeg.get_ffmpeg_exe()
-    except RuntimeError as e:
-        raise RuntimeError(f"imageio-ffmpeg found no ffmpeg binary: {e}") from e
 
 
 class _Painter:
@@ -240,6 +232,16 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
     return out_path
 
 
+def _grow_pipe(pipe) -> None:
+    """Enlarge a pipe to PIPE_SIZE where the OS allows it (Linux); elsewhere do nothing."""
+    if fcntl is None:
+        return
+    try:
+        fcntl.fcntl(pipe.fileno(), 1031, PIPE_SIZE)  # F_SETPIPE_SZ; best effort
+    except OSError:
+        pass
+
+
 def _encode(kp, tmp_out, size, fps, wav, back, progress):
     """Draw every frame on one reused canvas and pipe it as yuv420p to one ffmpeg process."""
     from tqdm import tqdm
@@ -251,10 +253,7 @@ def _encode(kp, tmp_out, size, fps, wav, back, progress):
     with tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(_encoder_cmd(tmp_out, size, fps, wav), stdin=subprocess.PIPE,
                                 stderr=err, stdout=subprocess.DEVNULL)
-        try:
-            fcntl.fcntl(proc.stdin.fileno(), 1031, PIPE_SIZE)  # F_SETPIPE_SZ; best effort
-        except OSError:
-            pass
+        _grow_pipe(proc.stdin)
         try:
             for pose in tqdm(kp, disable=not progress, file=sys.stderr, unit="frame",
                              desc="render", leave=False):

@@ -16,12 +16,13 @@ from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATO
 
 MODELS_DIR = Path(__file__).parent / "models"  # bundled models, one folder each
 DEFAULT_MODEL = "default"
+MODELS_ENV = "GESTUREGEN_MODELS"  # extra folders of bundles, os.pathsep-separated
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
 EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
-__all__ = ["Model", "load_model", "bundled_models", "plan_windows", "crossfade_into"]
+__all__ = ["Model", "load_model", "bundled_models", "find_models", "model_search_path", "plan_windows", "crossfade_into"]
 
 
 def bundled_models() -> list[str]:
@@ -31,16 +32,50 @@ def bundled_models() -> list[str]:
     return sorted(p.name for p in MODELS_DIR.iterdir() if (p / CONFIG_FILE).is_file())
 
 
+def user_models_dir() -> Path:
+    """The per-user folder for installed bundles (the platform's user data folder)."""
+    if sys.platform == "win32":
+        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Application Support"
+    else:
+        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
+    return base / "gesturegen" / "models"
+
+
+def model_search_path() -> list[Path]:
+    """Folders searched for a model name, in order: the bundled models, each folder in
+    $GESTUREGEN_MODELS (os.pathsep-separated), then the user data folder."""
+    extra = [Path(p).expanduser() for p in os.environ.get(MODELS_ENV, "").split(os.pathsep) if p]
+    return [MODELS_DIR, *extra, user_models_dir()]
+
+
+def find_models() -> list[tuple[str, Path]]:
+    """(name, folder) of every bundle on the search path; the first of a name wins."""
+    found = {}
+    for root in model_search_path():
+        if not root.is_dir():
+            continue
+        for p in sorted(root.iterdir()):
+            if p.name not in found and (p / CONFIG_FILE).is_file():
+                found[p.name] = p
+    return list(found.items())
+
+
 def resolve_model_dir(name_or_dir) -> Path:
-    """A bundled name or a folder -> the bundle folder; ValueError listing known names."""
+    """A model name on the search path or a folder -> the bundle folder; ValueError listing
+    the known names and where they were looked for."""
     text = os.fspath(name_or_dir)
-    if os.sep not in text and "/" not in text and (MODELS_DIR / text / CONFIG_FILE).is_file():
-        return (MODELS_DIR / text).resolve()  # a bundled name wins over a same-named folder
+    if os.sep not in text and "/" not in text:
+        for root in model_search_path():  # a known name wins over a same-named folder here
+            if (root / text / CONFIG_FILE).is_file():
+                return (root / text).resolve()
     path = Path(text).expanduser()
     if path.is_dir():
         return path.resolve()
-    known = ", ".join(bundled_models()) or "none installed"
-    raise ValueError(f"model {text!r} is neither a bundled model name (known: {known}) "
+    known = ", ".join(name for name, _ in find_models()) or "none installed"
+    raise ValueError(f"model {text!r} is neither a known model name (known: {known}; searched "
+                     f"the bundled models, ${MODELS_ENV} and {user_models_dir()}) "
                      f"nor a model folder")
 
 
@@ -138,19 +173,39 @@ def _read_streaming(path: str) -> np.ndarray:
     return audio.validate_wave(out[:n], path)
 
 
-def read_wave(audio_or_path) -> tuple[np.ndarray, str | None]:
-    """A path or a 16 kHz mono wave -> (validated float32 wave, file name or None)."""
-    if isinstance(audio_or_path, (str, os.PathLike)):
-        path = os.fspath(audio_or_path)
+def read_wave(audio_or_path, sample_rate: int | None = None) -> tuple[np.ndarray, str | None]:
+    """Audio -> (validated float32 16 kHz mono wave, file name or None).
+
+    A path (any audio or video; "-" is standard input), the file's bytes, a binary file
+    object, or a mono array at `sample_rate` Hz [default: 16000].
+    """
+    if isinstance(audio_or_path, np.ndarray) or isinstance(audio_or_path, (list, tuple)):
+        if sample_rate is None:
+            return audio.validate_wave(audio_or_path, "audio"), None
+        return audio.resample(audio_or_path, sample_rate, "audio"), None
+    if sample_rate is not None:
+        raise ValueError(f"sample_rate={sample_rate} is for arrays; a file gives its own rate, "
+                         f"so leave sample_rate out")
+    if isinstance(audio_or_path, (bytes, bytearray, memoryview)) or hasattr(audio_or_path, "read"):
+        name = getattr(audio_or_path, "name", None)
+        name = os.path.basename(name) if isinstance(name, str) else None
+        return audio.load_audio(audio_or_path), name
+    if not isinstance(audio_or_path, (str, os.PathLike)):
+        raise ValueError(f"audio must be a path, bytes, a binary file object or a 1-D array, "
+                         f"got {type(audio_or_path).__name__}")
+    path = os.fspath(audio_or_path)
+    if path == "-":
+        return audio.load_audio(path), None
+    seconds = 0
+    if os.path.isfile(path):  # never probe a FIFO: it can be read only once
         try:
             import soundfile as sf
 
             seconds = sf.info(path).duration
-        except Exception:  # unreadable: let load_audio say why in its words
+        except Exception:  # not for libsndfile: load_audio decodes it with ffmpeg, streamed
             seconds = 0
-        wave = _read_streaming(path) if seconds > STREAM_SECONDS else audio.load_audio(path)
-        return wave, os.path.basename(path)
-    return audio.validate_wave(audio_or_path, "audio"), None
+    wave = _read_streaming(path) if seconds > STREAM_SECONDS else audio.load_audio(path)
+    return wave, os.path.basename(path)
 
 
 class Model:
@@ -316,11 +371,39 @@ class Model:
         return out
 
     def synthesize(self, audio_or_path, seed=None, template=None, template_index=None,
-                   template_mix=None, template_from=None, size=None, progress=False):
-        """Audio (path or 16 kHz mono wave) -> (keypoints (F, 137, 3) float32, meta dict)."""
-        wave, file_name = read_wave(audio_or_path)
+                   template_mix=None, template_from=None, size=None, progress=False,
+                   sample_rate=None):
+        """Speech -> (keypoints, meta): one gesture track, F = floor(seconds * fps) frames.
+
+        audio_or_path: a path to any audio or video file ffmpeg decodes ("-" reads standard
+            input), the file's bytes, a binary file object, or a mono array (see sample_rate).
+        seed: draw the template from N(0, I) with this seed [default: 0 when no other
+            template option is given].
+        template: an int K = learned template K (as `template_index`); a sequence of
+            `template_dim` numbers = that vector itself.
+        template_index: learned template K (a row of templates.npy).
+        template_mix: "K:W,K:W" or [(K, W), ...]: weighted mix of learned templates.
+        template_from: a keypoint file or a (F >= 64, 137, 3) array to gesture like (the
+            model's template encoder maps it into its template space; VAE models only).
+        size: (width, height) canvas of the output [default: the model's canvas].
+        progress: show a bar on stderr for audio longer than one window.
+        sample_rate: the rate of an array given as audio, in Hz [default: 16000]; it is
+            resampled to 16 kHz. Files carry their own rate.
+
+        Returns keypoints (F, 137, 3) float32 (x, y in pixels of the canvas, c = 1 for points
+        the model makes, 0 with x = y = 0 for the rest) and meta {"fps", "canvas": {"width",
+        "height"}, "audio": {"file", "duration", "sample_rate"}, "model": {"name", "sha256"},
+        "template": {"mode", "vector", and "seed" | "index" | "mix" | "example"}}, which
+        `gesturegen.save` and the writers store beside the frames.
+        """
+        if isinstance(template, (int, np.integer)) and not isinstance(template, bool):
+            if template_index is not None:
+                raise templates.TemplateError("give template=K or template_index=K, not both")
+            template, template_index = None, int(template)
+        # Options first: a bad template fails before an hour of audio is decoded.
         vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
                                               template_from)
+        wave, file_name = read_wave(audio_or_path, sample_rate)
         poses = self.generate(wave, vector, progress=progress)
         duration = round(len(wave) / audio.SAMPLE_RATE, 4)
         del wave  # an hour of audio is 230 MB: free it before the keypoints are made

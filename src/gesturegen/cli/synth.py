@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import click
 
-from gesturegen.cli.options import parse_size
+from gesturegen.cli.options import is_quiet, parse_size, show_progress, verbosity
 
 PROGRESS_SECONDS = 60  # s of audio above which synth shows a progress bar
 FORMATS = ("json", "openpose", "npz", "mp4")
@@ -25,17 +27,84 @@ def _template_options(seed, template, template_mix, template_from, num_samples) 
             "template_from": template_from}
 
 
-def _default_output(audio: Path) -> Path:
-    return Path.cwd() / f"{audio.stem}.json"
+def _plan(sources, output, fmt) -> list[tuple[str, object]]:
+    """(AUDIO, target) pairs; a target is a Path or "-" (JSON on standard output)."""
+    from gesturegen.batch import FORMAT_SUFFIX
+
+    suffix = FORMAT_SUFFIX[fmt or "json"]
+    if len(sources) > 1:
+        if "-" in sources:
+            raise click.UsageError("'-' (standard input) must be the only AUDIO")
+        if output == "-":
+            raise click.UsageError("-o - writes one JSON to standard output; with several "
+                                   "AUDIO give a folder")
+        folder = Path(output) if output else Path.cwd()
+        if folder.suffix:
+            raise click.BadParameter(f"with several AUDIO, -o names a folder (outputs are "
+                                     f"<stem>{suffix or '/'} in it), got {output}",
+                                     param_hint="-o/--output")
+        targets = [folder / (Path(src).stem + suffix) for src in sources]
+        dup = sorted({t.name for t in targets if targets.count(t) > 1})
+        if dup:
+            raise click.UsageError(f"several AUDIO would all write {dup[0]}; give files with "
+                                   f"different names, or run them one at a time")
+        return list(zip(sources, targets))
+    src = sources[0]
+    if output is None:
+        target = "-" if src == "-" else Path.cwd() / (Path(src).stem + suffix)
+    else:
+        target = "-" if output == "-" else Path(output)
+        if fmt and target != "-" and Path(target).suffix.lower() != suffix:
+            raise click.UsageError(f"--format {fmt} disagrees with -o {output}; the format of "
+                                   f"one output follows the -o extension")
+    return [(src, target)]
+
+
+def _check_target(src: str, target, num_samples: int) -> list:
+    """Every output path of one AUDIO, checked before any work; refuses to replace the input."""
+    from gesturegen import OUTPUT_SUFFIXES
+    from gesturegen.batch import numbered_path
+
+    if target == "-":
+        if num_samples > 1:
+            raise click.UsageError("-o - writes one JSON; --num-samples > 1 needs a file name")
+        return ["-"]
+    hint = "-o/--output"
+    suffix = target.suffix.lower()
+    if suffix not in OUTPUT_SUFFIXES:
+        raise click.BadParameter(f"{target}: unknown output format {suffix!r}; use .json, .npz, "
+                                 f".mp4, a path without extension (OpenPose folder) or - "
+                                 f"(JSON on standard output)", param_hint=hint)
+    if not suffix and target.name.startswith(".") and target.name[1:].lower() in (
+            "json", "npz", "mp4"):
+        raise click.BadParameter(f"{target.name!r} is a file name without a stem (it would "
+                                 f"make a hidden OpenPose folder); write e.g. out{target.name}",
+                                 param_hint=hint)
+    targets = [numbered_path(target, k) for k in range(num_samples)] if num_samples > 1 else [
+        target]
+    for out in targets:
+        if src != "-" and out.exists() and Path(src).exists() and os.path.samefile(src, out):
+            raise click.BadParameter(f"{out} is the input AUDIO itself; choose another output",
+                                     param_hint=hint)
+        if out.exists() and out.is_dir() != (not suffix):
+            kind = "a folder" if out.is_dir() else "a file"
+            raise click.BadParameter(f"{out} exists and is {kind}; choose another output",
+                                     param_hint=hint)
+    return targets
 
 
 @click.command()
-@click.argument("audio", type=click.Path(path_type=Path))
-@click.option("-o", "--output", type=click.Path(path_type=Path),
-              help="Output: .json, .npz, .mp4, or a path without extension (OpenPose folder) "
-                   "[default: <audio stem>.json in the current folder].")
+@click.argument("audio", nargs=-1, required=True, metavar="AUDIO...")
+@click.option("-o", "--output", metavar="PATH",
+              help="Output: .json, .npz, .mp4, a path without extension (OpenPose folder), or "
+                   "- (JSON on standard output). With several AUDIO: a folder for "
+                   "<stem>.<format> files. An existing output is replaced (never the input) "
+                   "[default: <audio stem>.json in the current folder; - for AUDIO -].")
+@click.option("--format", "fmt", type=click.Choice(FORMATS),
+              help="Output format when -o is a folder or not given [default: json].")
 @click.option("--model", default="default", show_default=True, metavar="NAME|DIR",
-              help="Bundled model name or a model bundle folder.")
+              help="Model name (bundled, in $GESTUREGEN_MODELS or the user data folder; "
+                   "see `gesturegen info`) or a model bundle folder.")
 @click.option("--seed", type=click.IntRange(min=0), help="Sample the template from N(0, I) "
               "with this seed [default: 0].")
 @click.option("--template", type=int, metavar="K", help="Use learned template K.")
@@ -47,33 +116,61 @@ def _default_output(audio: Path) -> Path:
               help="Write N variants <stem>_<k>.<ext>, k = 0..N-1 (seeds seed..seed+N-1).")
 @click.option("--size", callback=parse_size, metavar="WxH",
               help="Canvas size of the output [default: the model's, 1280x720].")
+@verbosity
 @click.pass_context
-def synth(ctx, audio, output, model, seed, template, template_mix, template_from,
+def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template_from,
           num_samples, size):
-    """Make a gesture track for the speech in AUDIO."""
-    from gesturegen.batch import numbered_path, write_output
-    from gesturegen.runtime import load_model, read_wave
+    """Make a gesture track for the speech in each AUDIO (any audio or video file ffmpeg
+    decodes; - reads standard input)."""
+    from gesturegen.cli import USER_ERRORS
+    from gesturegen.runtime import load_model
     from gesturegen.templates import TemplateError
 
     opts = _template_options(seed, template, template_mix, template_from, num_samples)
-    quiet = (ctx.obj or {}).get("quiet", False)
-    output = output or _default_output(audio)
+    plan = [(src, _check_target(src, target, num_samples))
+            for src, target in _plan(audio, output, fmt)]
     net = load_model(model)
-    wave, name = read_wave(audio)
-    progress = not quiet and len(wave) > PROGRESS_SECONDS * net.config.sample_rate
-    base = 0 if seed is None else seed
-    for k in range(num_samples):
-        target = numbered_path(output, k) if num_samples > 1 else output
-        sample_seed = base + k if not any(v is not None for v in opts.values()) else None
+    try:  # every template option is checked once, before any audio is read
+        net.resolve_template(**opts)
+    except TemplateError as e:
+        raise click.UsageError(str(e)) from e
+    failed = []
+    for src, targets in plan:
         try:
-            keypoints, meta = net.synthesize(wave, seed=sample_seed, size=size,
-                                             progress=progress, **opts)
-        except TemplateError as e:
-            raise click.UsageError(str(e)) from e
+            _synth_one(ctx, net, src, targets, seed, size, opts)
+        except USER_ERRORS as e:
+            if len(plan) == 1:
+                raise
+            failed.append(src)
+            click.echo(f"error: {src}: {' '.join(str(e).split())}", err=True)
+    if failed:
+        click.echo(f"{len(plan) - len(failed)} of {len(plan)} AUDIO done; failed: "
+                   f"{', '.join(failed)}", err=True)
+        ctx.exit(1)
+
+
+def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict) -> None:
+    import gesturegen
+    from gesturegen.runtime import read_wave
+
+    wave, name = read_wave(src)
+    long_audio = len(wave) > PROGRESS_SECONDS * net.config.sample_rate
+    base = 0 if seed is None else seed
+    for k, target in enumerate(targets):
+        sample_seed = base + k if not any(v is not None for v in opts.values()) else None
+        keypoints, meta = net.synthesize(wave, seed=sample_seed, size=size,
+                                         progress=show_progress(ctx) and long_audio, **opts)
         meta["audio"]["file"] = name
-        write_output(target, keypoints, meta, audio=wave)
-        if not quiet:
-            click.echo(f"wrote {target} ({len(keypoints)} frames)", err=True)
+        existed = target != "-" and Path(target).exists()
+        try:
+            gesturegen.save(target, keypoints, meta, audio=wave, progress=show_progress(ctx))
+        except BrokenPipeError:  # `synth a.wav -o - | head`: the reader left; that is fine
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return
+        if not is_quiet(ctx):
+            where = "standard output" if target == "-" else target
+            verb = "replaced" if existed else "wrote"
+            click.echo(f"{verb} {where} ({len(keypoints)} frames)", err=True)
 
 
 @click.command()
@@ -107,8 +204,9 @@ def _describe(name: str, cfg, folder: Path) -> str:
     size = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
     tpl = (f"{cfg.template_kind} templates, dim {cfg.template_dim}, {cfg.num_templates} learned"
            if cfg.template_kind != "none" else "no template")
-    lines = [f"{name}: preset {cfg.preset}, {tpl}, {cfg.quantize} weights, "
-             f"{size / 1e6:.1f} MB"]
+    weights = "fp32" if cfg.quantize in (None, "none") else cfg.quantize
+    lines = [f"{name}: preset {cfg.preset}, {tpl}, {weights} weights, {size / 1e6:.1f} MB",
+             f"  in {folder}"]
     if cfg.description:
         lines.append(f"  {cfg.description}")
     if cfg.training:
@@ -123,18 +221,20 @@ def _describe(name: str, cfg, folder: Path) -> str:
 
 @click.command()
 @click.argument("model", required=False, metavar="[NAME|DIR]")
+@verbosity
 def info(model):
-    """List the bundled models (or describe one model) and their configs."""
+    """List the models found (bundled, $GESTUREGEN_MODELS, the user data folder), or
+    describe one model."""
     from gesturegen.config import CONFIG_FILE, ModelConfig
-    from gesturegen.runtime import MODELS_DIR, bundled_models, resolve_model_dir
+    from gesturegen.runtime import find_models, model_search_path, resolve_model_dir
 
     if model:
         folder = resolve_model_dir(model)
         click.echo(_describe(model, ModelConfig.load(folder / CONFIG_FILE), folder))
         return
-    names = bundled_models()
-    if not names:
-        click.echo(f"no bundled models in {MODELS_DIR}")
-    for name in names:
-        folder = MODELS_DIR / name
+    found = find_models()
+    for name, folder in found:
         click.echo(_describe(name, ModelConfig.load(folder / CONFIG_FILE), folder))
+    searched = os.pathsep.join(str(p) for p in model_search_path())
+    click.echo(f"{len(found)} model(s) found; searched {searched}" if found
+               else f"no models found; searched {searched}")
