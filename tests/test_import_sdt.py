@@ -106,8 +106,10 @@ def test_import_bp_bundle_matches_torch(tmp_path):
     assert cfg.template_kind == "bp" and cfg.template_dim == DIM and cfg.preset == "tiny"
     assert np.allclose(cfg.mean, st["mean"]) and cfg.scale_factor == 1.25 and cfg.hierarchical
     assert np.allclose(model.templates, codes.numpy())
-    assert (out / "template_encoder.onnx").is_file()  # the FGD encoder the checkpoint carries
+    # The FGD encoder the checkpoint carries does not map into the BP templates: not shipped.
+    assert not (out / "template_encoder.onnx").exists()
     assert not (out / "template_decoder.onnx").exists()
+    assert "exporting the generator" in res.output  # the slow stage is announced
     mu = codes
     # The bundle computes what the reference generator computes on the same mel.
     n = 70001
@@ -119,12 +121,10 @@ def test_import_bp_bundle_matches_torch(tmp_path):
     got = model.generate(wave, model.templates[5])
     assert got.shape == ref.shape == (frames, 2, 121)
     assert np.abs(got - ref).max() <= 1e-4
-    poses = np.random.default_rng(1).standard_normal((2, 64, 2, 121)).astype(np.float32)
-    with torch.no_grad():
-        ref_mu = vae.encoder(torch.from_numpy(poses))[0].numpy()
-    assert np.abs(model.encode_template(poses) - ref_mu).max() <= 1e-4
     kp, meta = model.synthesize(wave, template_index=5)
     assert kp.shape == (frames, 137, 3) and meta["model"]["name"] == "sdt-tiny_guy"
+    with pytest.raises(ValueError, match="needs a template-VAE model"):
+        model.synthesize(wave, template_from=kp.repeat(2, axis=0))
 
 
 def test_import_errors(tmp_path):

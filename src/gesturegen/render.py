@@ -21,6 +21,8 @@ except ImportError:  # Windows
     fcntl = None
 
 DEFAULT_SIZE = (1280, 720)  # px (width, height), the canvas keypoints are made for
+# Canvases a guess picks from, smallest first: the usual video frame sizes (16:9).
+COMMON_CANVASES = ((1280, 720), (1920, 1080), (2560, 1440), (3840, 2160))
 REFERENCE_HEIGHT = 720  # px; line widths below are for this height and scale with it
 BODY_THICKNESS = 4  # px at 720 p
 HAND_THICKNESS = 2  # px at 720 p
@@ -96,6 +98,20 @@ def fit_keypoints(keypoints: np.ndarray, source=DEFAULT_SIZE, size=DEFAULT_SIZE)
     kp[..., 0] = kp[..., 0] * scale + (w - sw * scale) / 2
     kp[..., 1] = kp[..., 1] * scale + (h - sh * scale) / 2
     return kp
+
+
+def guess_canvas(keypoints) -> tuple[int, int]:
+    """The smallest common video size holding every valid point (keypoints that carry no
+    canvas, such as OpenPose folders); beyond 4K, the points' extent rounded up to even."""
+    kp = np.asarray(keypoints, dtype=np.float32)
+    valid = (kp[..., 2] > 0) & np.isfinite(kp).all(axis=-1)
+    if not valid.any():
+        return DEFAULT_SIZE
+    x_max, y_max = kp[..., :2][valid].max(axis=0)
+    for w, h in COMMON_CANVASES:
+        if x_max <= w and y_max <= h:
+            return w, h
+    return int(np.ceil(x_max / 2)) * 2, int(np.ceil(y_max / 2)) * 2
 
 
 def _check_keypoints(keypoints) -> np.ndarray:
@@ -256,7 +272,7 @@ def _encode(kp, tmp_out, size, fps, wav, back, progress):
         _grow_pipe(proc.stdin)
         try:
             for pose in tqdm(kp, disable=not progress, file=sys.stderr, unit="frame",
-                             desc="render", leave=False):
+                             desc="render", leave=False, delay=1.0):
                 np.copyto(frame, back.next())
                 painter.draw(frame, pose)
                 cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420, dst=yuv)

@@ -2,12 +2,65 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 from pathlib import Path
 
 import click
 
+from gesturegen.cli.options import is_quiet, verbosity
+
 QUANTIZE = ("none", "int8", "bf16")
+TRAIN_EXTRA = ("needs the training extra (torch, onnx): pip install 'gesturegen[train]'; for a "
+               "CPU-only torch first run pip install torch --index-url "
+               "https://download.pytorch.org/whl/cpu")
+
+
+def _train_module(name: str, what: str):
+    """Import a gesturegen.train module, or say in one line that `what` needs the extra."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name and e.name.split(".")[0] in ("torch", "onnx", "onnxscript"):
+            raise RuntimeError(f"{what} {TRAIN_EXTRA}") from e
+        raise
+
+
+def _check_bundle_output(out: Path) -> None:
+    """Refuse an -o that cannot take a bundle now, before the slow conversion."""
+    if out.exists() and not out.is_dir():
+        raise click.BadParameter(f"{out} exists and is not a folder; a model bundle is a "
+                                 f"folder", param_hint="-o/--output")
+    if out.is_dir() and any(out.iterdir()) and not (out / "model.json").is_file():
+        raise click.BadParameter(f"{out} exists and is not a model bundle; choose a new folder",
+                                 param_hint="-o/--output")
+
+
+class _EchoHandler(logging.Handler):
+    """Log records as plain lines on click's stderr (which tests and pipes can capture)."""
+
+    def emit(self, record):
+        click.echo(self.format(record), err=True)
+
+
+@contextlib.contextmanager
+def _stages(quiet: bool):
+    """Show the exporter's stage lines (ONNX export, parity, quantization) during one call."""
+    logger = logging.getLogger("gesturegen.export")
+    if quiet:
+        yield
+        return
+    handler, level = _EchoHandler(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def _report(out: Path, report: dict, quiet: bool) -> None:
@@ -40,7 +93,8 @@ def _read_metrics(path):
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Bundle folder to write (replaced atomically if it is a bundle).")
 @click.option("--vae", "vae_run", type=click.Path(path_type=Path),
-              help="Template VAE run to include (encoder enables --template-from).")
+              help="Template VAE run (recipe vae) to include: its encoder enables "
+                   "--template-from, and an sdt-vae run needs it.")
 @click.option("--quantize", type=click.Choice(QUANTIZE), default="none", show_default=True,
               help="int8: static QDQ; bf16: bfloat16 weights, fp32 compute.")
 @click.option("--force", is_flag=True, help="Write a quantized bundle even if it is more "
@@ -50,14 +104,20 @@ def _read_metrics(path):
               help="Checkpoint file to export [default: the run's last.pt].")
 @click.option("--metrics", "metrics_file", type=click.Path(path_type=Path),
               help="JSON object of evaluation figures to store in model.json.")
+@verbosity
 @click.pass_context
 def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics_file):
-    """Export training RUN as a model bundle (ONNX + model.json), checked against torch."""
-    from gesturegen.train.export import export_run
+    """Export training RUN as a model bundle (ONNX + model.json), checked against torch.
 
-    report = export_run(run, output, vae_run=vae_run, quantize=quantize, force=force,
-                        name=name, checkpoint=checkpoint, metrics=_read_metrics(metrics_file))
-    _report(output, report, (ctx.obj or {}).get("quiet", False))
+    Needs the training extra: pip install 'gesturegen[train]'."""
+    _check_bundle_output(output)
+    metrics = _read_metrics(metrics_file)
+    export_run = _train_module("gesturegen.train.export", "exporting").export_run
+    quiet = is_quiet(ctx)
+    with _stages(quiet):
+        report = export_run(run, output, vae_run=vae_run, quantize=quantize, force=force,
+                            name=name, checkpoint=checkpoint, metrics=metrics)
+    _report(output, report, quiet)
 
 
 @click.command(name="import-sdt")
@@ -67,20 +127,35 @@ def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics
               metavar="SPEAKERS_STAT_PY",
               help="The reference's core/datasets/speakers_stat.py (read, not executed).")
 @click.option("--vae", "vae_ckpt", type=click.Path(path_type=Path),
-              help="The reference's pose2pose (template VAE) checkpoint.")
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path))
-@click.option("--hierarchical/--global-pose", default=True, show_default=True,
-              help="The pose form the checkpoint was trained on (reference default: "
-                   "hierarchical).")
+              help="For an SDT-VAE checkpoint: the reference's pose2pose (template VAE) "
+                   "checkpoint it was trained with; its mu are the templates. Not for SDT-BP.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Bundle folder to write (replaced if it is a bundle).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path),
+              metavar="YAML", help="The reference config the checkpoint was trained with "
+              "(e.g. configs/voice2pose_s2g.yaml); its HIERARCHICAL_POSE sets the pose form.")
+@click.option("--hierarchical/--global-pose", default=None,
+              help="The pose form the checkpoint was trained on [default: from --config, "
+                   "else read off the checkpoint: global for the S2G config, else "
+                   "hierarchical, the reference default].")
 @click.option("--name", help="Model name [default: sdt-<speaker>].")
-@click.option("--quantize", type=click.Choice(QUANTIZE), default="none", show_default=True)
-@click.option("--force", is_flag=True)
+@click.option("--quantize", type=click.Choice(QUANTIZE), default="none", show_default=True,
+              help="int8: static QDQ; bf16: bfloat16 weights, fp32 compute.")
+@click.option("--force", is_flag=True, help="Write a quantized bundle even if it is more "
+              "than 1 px (mean, 720p) off fp32.")
+@verbosity
 @click.pass_context
-def import_sdt(ctx, ckpt, speaker, stats_file, vae_ckpt, output, hierarchical, name,
-               quantize, force):
-    """Convert a checkpoint released with the paper into a model bundle."""
-    from gesturegen.train.import_sdt import import_sdt as run_import
+def import_sdt(ctx, ckpt, speaker, stats_file, vae_ckpt, output, config_file, hierarchical,
+               name, quantize, force):
+    """Convert a checkpoint released with the paper (github.com/ShenhanQian/
+    SpeechDrivesTemplates) into a model bundle.
 
-    report = run_import(ckpt, speaker, stats_file, output, vae_ckpt=vae_ckpt,
-                        hierarchical=hierarchical, name=name, quantize=quantize, force=force)
-    _report(output, report, (ctx.obj or {}).get("quiet", False))
+    Needs the training extra: pip install 'gesturegen[train]'."""
+    _check_bundle_output(output)
+    run_import = _train_module("gesturegen.train.import_sdt", "converting a checkpoint").import_sdt
+    quiet = is_quiet(ctx)
+    with _stages(quiet):
+        report = run_import(ckpt, speaker, stats_file, output, vae_ckpt=vae_ckpt,
+                            hierarchical=hierarchical, name=name, quantize=quantize,
+                            force=force, config=config_file)
+    _report(output, report, quiet)

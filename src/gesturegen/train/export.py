@@ -246,6 +246,7 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
                  vae_decoder=True) -> dict:
     generator = generator.eval()
     gen_path = tmp / GENERATOR_FILE
+    log.info("exporting the generator to ONNX (the slow stage)")
     export_generator(generator, gen_path)
     report = {"opset": OPSET, "torch": torch.__version__, "exporter": "torch.onnx dynamo"}
     if check:
@@ -257,6 +258,7 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
             raise RuntimeError(f"export parity check failed: onnxruntime differs from torch by "
                                f"{worst:.2e} > {PARITY_TOL:g} (normalized poses)")
     if vae is not None:
+        log.info("exporting the template VAE")
         export_vae(vae, tmp, decoder=vae_decoder)
         if check:
             report["vae_parity_max_abs_diff"] = worst = vae_parity(vae, tmp)
@@ -275,6 +277,7 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
     if quantize != "none":
         from gesturegen.train.quantize import quantize_in_place  # onnxruntime.quantization is slow to import
 
+        log.info("quantizing the generator (%s)", quantize)
         report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
     cfg.export = report
     cfg.save(tmp / CONFIG_FILE)

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import ast
 import os
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +35,7 @@ ENCODER_PREFIXES = ("module.pose_encoder.", "pose_encoder.")
 FIRST_CONV = "audio_encoder.specgram_encoder_2d.0.0.conv.weight"
 E0_CONV = "unet.e0.conv.weight"
 ENCODER_FIRST_CONV = "blocks.0.conv.weight"
+ERROR_CHARS = 200  # characters of a library's error quoted in ours
 
 
 # -- speakers_stat.py -------------------------------------------------------------------------
@@ -70,6 +73,9 @@ def parse_speakers_stat(path) -> dict:
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     except FileNotFoundError as e:
         raise ValueError(f"{path}: speaker statistics file not found") from e
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text file; give the reference's "
+                         f"core/datasets/speakers_stat.py") from e
     except SyntaxError as e:
         raise ValueError(f"{path}: not valid Python ({e.msg}, line {e.lineno})") from e
     tables = {}
@@ -110,16 +116,53 @@ def speaker_stats(path, speaker: str, hierarchical: bool = True) -> dict:
 
 def load_state_dict(path) -> dict:
     """The reference checkpoint's `model_state_dict` (or a bare state dict), tensors only."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: checkpoint not found" if not path.exists() else
+                         f"{path}: is not a file; give the reference's .pth checkpoint")
     try:
-        ckpt = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
-    except FileNotFoundError as e:
-        raise ValueError(f"{path}: checkpoint not found") from e
+        with warnings.catch_warnings():  # torch's pickle notices mean nothing to a user here
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors come in many types
-        raise ValueError(f"{path}: not a readable torch checkpoint ({e})") from e
+        # torch appends a long paragraph of advice on weights_only; its first line is the cause.
+        reason = (str(e).strip().splitlines() or [type(e).__name__])[0][:ERROR_CHARS]
+        raise ValueError(f"{path}: not a readable torch checkpoint ({reason})") from e
     state = ckpt.get("model_state_dict", ckpt) if isinstance(ckpt, dict) else None
     if not isinstance(state, dict) or not all(torch.is_tensor(v) for v in state.values()):
         raise ValueError(f"{path}: holds no model_state_dict of tensors")
     return state
+
+
+def pose_form_from_config(path) -> bool:
+    """DATASET.HIERARCHICAL_POSE of a reference config (.yaml) -> hierarchical?, read as text."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not a readable config file ({e})") from e
+    match = re.search(r"^\s*HIERARCHICAL_POSE:\s*(\w+)", text, flags=re.MULTILINE)
+    if match is None:
+        return True  # the reference's configs/default.py: _C.DATASET.HIERARCHICAL_POSE = True
+    value = match[1].lower()
+    if value not in ("true", "false"):
+        raise ValueError(f"{path}: HIERARCHICAL_POSE is {match[1]!r}, expected True or False")
+    return value == "true"
+
+
+def _pose_form(hierarchical, config, gen) -> tuple[bool, str]:
+    """The pose form: the user's flag, the reference config, else read off the checkpoint."""
+    from_config = None if config is None else pose_form_from_config(config)
+    if hierarchical is not None:
+        if from_config is not None and from_config != hierarchical:
+            raise ValueError(f"{config}: says HIERARCHICAL_POSE: {from_config}, but "
+                             f"{'--hierarchical' if hierarchical else '--global-pose'} was "
+                             f"given; leave the flag out")
+        return hierarchical, "given"
+    if from_config is not None:
+        return from_config, f"from {Path(config).name}"
+    if not gen.template_dim and gen.norm == "BN":  # the reference's voice2pose_s2g.yaml
+        return False, "inferred: a template-free BN generator is the reference's S2G config"
+    return True, "inferred: the reference's default"
 
 
 def _strip(state: dict, prefixes) -> dict:
@@ -188,23 +231,57 @@ def vae_from_state(state: dict, path, dim: int) -> tuple:
     return vae.eval(), None if mu is None else mu.float().numpy(), has_decoder
 
 
-def import_sdt(ckpt, speaker: str, stats, out_dir, vae_ckpt=None, hierarchical: bool = True,
-               name: str | None = None, quantize: str = "none", force: bool = False) -> dict:
-    """Reference checkpoint(s) + speakers_stat.py -> model bundle at out_dir; the report."""
+def _templates_and_vae(state, ckpt, vae_ckpt, gen, templates) -> tuple:
+    """(templates, template VAE or None, has_decoder), refusing checkpoint mixes that would
+    label a bundle with the wrong template space."""
+    dim = gen.template_dim
+    if not dim:
+        if vae_ckpt is not None:
+            raise ValueError(f"{ckpt}: the generator takes no template, so --vae has no use; "
+                             f"leave it out")
+        return None, None, False
+    if templates is not None:
+        if vae_ckpt is not None:
+            raise ValueError(f"{ckpt}: an SDT-BP checkpoint (its templates, module.clips_code, "
+                             f"were learned by back-propagation); a --vae encoder would map "
+                             f"examples into another space, so leave --vae out")
+        # The carried pose encoder is the FGD feature extractor, not an encoder into these
+        # templates: shipping it would make --template-from quietly wrong.
+        return templates, None, False
+    if vae_ckpt is None:
+        raise ValueError(f"{ckpt}: an SDT-VAE checkpoint (template-conditioned, no learned "
+                         f"templates inside); give the pose2pose checkpoint it was trained "
+                         f"with as --vae: its mu of each training clip are the templates")
+    vae_state = load_state_dict(vae_ckpt)
+    if not any(k.startswith(VAE_PREFIXES) for k in vae_state):
+        what = ("a voice2pose checkpoint (generator weights)" if _strip(vae_state, GEN_PREFIXES)
+                else "not a template VAE checkpoint")
+        raise ValueError(f"--vae {vae_ckpt}: {what}; --vae takes the reference's pose2pose "
+                         f"checkpoint (module.ae.*)")
+    vae, vae_templates, has_decoder = vae_from_state(vae_state, vae_ckpt, dim)
+    if vae_templates is None:
+        raise ValueError(f"--vae {vae_ckpt}: holds no clip_code_mu, the templates an SDT-VAE "
+                         f"generator needs")
+    return vae_templates, vae, has_decoder
+
+
+def import_sdt(ckpt, speaker: str, stats, out_dir, vae_ckpt=None, hierarchical=None,
+               name: str | None = None, quantize: str = "none", force: bool = False,
+               config=None) -> dict:
+    """Reference checkpoint(s) + speakers_stat.py -> model bundle at out_dir; the report.
+
+    `hierarchical` None reads the pose form from `config` (the reference's .yaml) or, without
+    one, from the checkpoint (a template-free BN generator is the S2G config: global form).
+    """
     from gesturegen.train.export import write_bundle
 
-    st = speaker_stats(stats, speaker, hierarchical)
     state = load_state_dict(ckpt)
     gen, templates = generator_from_state(state, ckpt)
+    hierarchical, form_source = _pose_form(hierarchical, config, gen)
+    st = speaker_stats(stats, speaker, hierarchical)
+    templates, vae, has_decoder = _templates_and_vae(state, ckpt, vae_ckpt, gen, templates)
     dim = gen.template_dim
-    vae, has_decoder = None, False
-    if vae_ckpt is not None:
-        vae, vae_templates, has_decoder = vae_from_state(load_state_dict(vae_ckpt), vae_ckpt, dim)
-        if templates is None:
-            templates = vae_templates  # SDT-VAE: the VAE's mu of each training clip
-    elif any(k.startswith(ENCODER_PREFIXES) for k in state) and dim:
-        vae, _, has_decoder = vae_from_state(state, ckpt, dim)
-    kind = "none" if not dim else ("vae" if has_decoder else "bp")
+    kind = "none" if not dim else ("vae" if vae is not None else "bp")
     mean = np.asarray(st["mean"], dtype=np.float32).reshape(2, 121)
     anchor = default_anchor(to_global(mean) if hierarchical else mean, st["scale_factor"])
     cfg = ModelConfig(
@@ -215,6 +292,8 @@ def import_sdt(ckpt, speaker: str, stats, out_dir, vae_ckpt=None, hierarchical: 
                     f"{Path(ckpt).name} (speaker {speaker})",
         training={"source": "reference checkpoint", "checkpoint": Path(ckpt).name,
                   "vae_checkpoint": Path(vae_ckpt).name if vae_ckpt else None,
-                  "speaker": speaker})
+                  "speaker": speaker,
+                  "pose_form": f"{'hierarchical' if hierarchical else 'global'} "
+                               f"({form_source})"})
     return write_bundle(out_dir, gen, cfg, vae=vae, templates=templates, quantize=quantize,
                         force=force, vae_decoder=has_decoder)
