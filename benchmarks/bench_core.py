@@ -14,6 +14,7 @@ import time
 
 import cv2
 import numpy as np
+from _extra import require  # benchmarks/ is sys.path[0] when run as a script
 
 from gesturegen import audio, render, skeleton
 
@@ -119,6 +120,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--mel-repeats", type=int, default=20)
     args = parser.parse_args()
+    require("torch", "librosa")
 
     kp = moving_skeleton(args.frames)
     wave = (0.05 * np.random.default_rng(0).standard_normal(

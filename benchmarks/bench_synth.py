@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _extra import require  # benchmarks/ is sys.path[0] when run as a script
 
 REPO = Path(__file__).resolve().parents[1]
 SR = 16000  # Hz
@@ -142,6 +143,7 @@ def main(argv=None) -> None:
     ap.add_argument("--hour-minutes", type=float, default=60.0)
     ap.add_argument("--skip-hour", action="store_true")
     a = ap.parse_args(argv)
+    require("torch", "onnx", "onnxscript")
     a.work.mkdir(parents=True, exist_ok=True)
     import soundfile as sf
     import torch

@@ -140,3 +140,61 @@ def test_import_errors(tmp_path):
                                         "--stats", str(stats), "-o", str(tmp_path / "b")])
         assert res.exit_code == 1 and text in res.output, res.output
     assert not (tmp_path / "b").exists()
+
+
+def _import(tmp_path, ckpt, *extra):
+    stats = _stats_file(tmp_path / "speakers_stat.py")
+    return CliRunner().invoke(main, ["import-sdt", str(ckpt), "--speaker", "oliver",
+                                     "--stats", str(stats), "-o", str(tmp_path / "b"), *extra])
+
+
+def test_mismatched_checkpoints_are_refused_with_the_reason(tmp_path):
+    """Refusals come before the ONNX export, so these cost a fraction of a second each."""
+    _, _, _, _, bp, pose2pose, sdt_vae = _reference_ckpts(tmp_path)
+    for ckpt, extra, text in (
+            (sdt_vae, [], "an SDT-VAE checkpoint"),
+            (bp, ["--vae", str(pose2pose)], "an SDT-BP checkpoint"),
+            (sdt_vae, ["--vae", str(bp)], "a voice2pose checkpoint")):
+        res = _import(tmp_path, ckpt, *extra)
+        assert res.exit_code == 1 and text in res.output, res.output
+    assert not (tmp_path / "b").exists()
+
+
+def test_import_error_messages_are_short_and_name_the_file(tmp_path):
+    _, _, _, _, bp, _, _ = _reference_ckpts(tmp_path)
+    junk = tmp_path / "random.pth"
+    junk.write_bytes(np.random.default_rng(0).bytes(4096))
+    res = _import(tmp_path, junk)
+    assert res.exit_code == 1 and "random.pth: not a readable torch checkpoint" in res.output
+    assert len(res.output) < 300 and "weights_only" not in res.output
+    assert "Warning" not in res.output  # torch's pickle notices stay out of stderr
+    binary = tmp_path / "stats.bin"
+    binary.write_bytes(b"\xff\xfe\x00\x81" * 50)
+    res = CliRunner().invoke(main, ["import-sdt", str(bp), "--speaker", "oliver",
+                                    "--stats", str(binary), "-o", str(tmp_path / "b")])
+    assert res.exit_code == 1 and "stats.bin: not a text file" in res.output
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "notes.txt").write_text("mine")
+    res = CliRunner().invoke(main, ["import-sdt", str(tmp_path / "missing.pth"), "--speaker",
+                                    "x", "--stats", str(binary), "-o", str(taken)])
+    assert res.exit_code == 2 and "is not a model bundle" in res.output  # before any loading
+    assert (taken / "notes.txt").read_text() == "mine"
+
+
+def test_pose_form_from_config_or_checkpoint(tmp_path):
+    from gesturegen.train.import_sdt import _pose_form
+
+    sdt = build_generator("tiny", template_dim=DIM)
+    s2g = build_generator("tiny", norm="BN", template=None)
+    assert _pose_form(None, None, sdt)[0] is True
+    assert _pose_form(None, None, s2g)[0] is False  # the reference's S2G config: global poses
+    yaml = tmp_path / "voice2pose_s2g.yaml"
+    yaml.write_text("DATASET:\n  NAME: 'GestureDataset'\n  HIERARCHICAL_POSE: False\n")
+    assert _pose_form(None, yaml, sdt) == (False, "from voice2pose_s2g.yaml")
+    assert _pose_form(False, yaml, sdt)[0] is False
+    with pytest.raises(ValueError, match="HIERARCHICAL_POSE: False"):
+        _pose_form(True, yaml, sdt)
+    plain = tmp_path / "voice2pose_sdt_bp.yaml"
+    plain.write_text("PIPELINE_TYPE: 'Voice2Pose'\n")
+    assert _pose_form(None, plain, s2g)[0] is True  # the reference default when unsaid

@@ -205,8 +205,13 @@ def load_audio(source, name: str | None = None) -> np.ndarray:
 
 
 def _load_file_object(f, name: str) -> np.ndarray:
+    if isinstance(f, io.TextIOBase):
+        raise ValueError(f"{name}: opened in text mode; open audio in binary mode ('rb')")
     if not isinstance(f, io.IOBase) and not hasattr(f, "fileno"):
-        return load_audio(f.read(), name)
+        data = f.read()
+        if isinstance(data, str):
+            raise ValueError(f"{name}: gives text; give audio as bytes or a binary file")
+        return load_audio(data, name)
     seekable = getattr(f, "seekable", lambda: False)()
     if seekable:
         start = f.tell()
@@ -218,11 +223,8 @@ def _load_file_object(f, name: str) -> np.ndarray:
         fd = f.fileno()
     except (OSError, AttributeError, io.UnsupportedOperation):
         fd = None
-    if fd is None or isinstance(f, io.TextIOBase):
-        data = f.read()
-        if isinstance(data, str):
-            raise ValueError(f"{name}: opened in text mode; open audio in binary mode ('rb')")
-        return load_audio(data, name)
+    if fd is None:  # an in-memory stream: its bytes
+        return load_audio(f.read(), name)
     if seekable:
         os.lseek(fd, f.tell(), os.SEEK_SET)  # ffmpeg reads the descriptor, not Python's buffer
     return validate_wave(_ffmpeg_decode(fd, name), name)

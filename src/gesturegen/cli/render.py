@@ -74,9 +74,11 @@ def render(ctx, keypoints, output, audio, background, canvas, size, fps, strip):
     canvas = _canvas(meta, kp, canvas, keypoints, quiet)
     fps = fps or float(meta.get("fps") or 15.0)
     wave = load_audio(audio) if audio is not None else None
+    existed = output.exists()
     rnd.render_video(kp, output, fps=fps, audio=wave, size=size or _even(canvas),
                      background=background, progress=show_progress(ctx), canvas=canvas)
     if strip is not None:
         rnd.contact_sheet(kp, strip)
     if not quiet:
-        click.echo(f"wrote {output} ({len(kp)} frames, {len(kp) / fps:.2f} s)", err=True)
+        verb = "replaced" if existed else "wrote"
+        click.echo(f"{verb} {output} ({len(kp)} frames, {len(kp) / fps:.2f} s)", err=True)

@@ -125,13 +125,23 @@ def load_state_dict(path) -> dict:
             warnings.simplefilter("ignore")
             ckpt = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors come in many types
-        # torch appends a long paragraph of advice on weights_only; its first line is the cause.
-        reason = (str(e).strip().splitlines() or [type(e).__name__])[0][:ERROR_CHARS]
-        raise ValueError(f"{path}: not a readable torch checkpoint ({reason})") from e
+        raise ValueError(f"{path}: not a readable torch checkpoint ({_torch_reason(e)})") from e
     state = ckpt.get("model_state_dict", ckpt) if isinstance(ckpt, dict) else None
     if not isinstance(state, dict) or not all(torch.is_tensor(v) for v in state.values()):
         raise ValueError(f"{path}: holds no model_state_dict of tensors")
     return state
+
+
+def _torch_reason(e: Exception) -> str:
+    """The cause inside torch.load's error, without its paragraphs of weights_only advice."""
+    text = str(e).strip()
+    marker = "WeightsUnpickler error:"
+    if marker in text:  # the advice comes first, the cause after the marker
+        cause = next((line.strip() for line in text.split(marker, 1)[1].splitlines()
+                      if line.strip()), "")
+        return f"pickled data other than tensors: {cause}"[:ERROR_CHARS]
+    first = (text.splitlines() or [type(e).__name__])[0]
+    return first.split(". ")[0][:ERROR_CHARS]
 
 
 def pose_form_from_config(path) -> bool:
