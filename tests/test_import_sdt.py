@@ -123,7 +123,7 @@ def test_import_bp_bundle_matches_torch(tmp_path):
     assert np.abs(got - ref).max() <= 1e-4
     kp, meta = model.synthesize(wave, template_index=5)
     assert kp.shape == (frames, 137, 3) and meta["model"]["name"] == "sdt-tiny_guy"
-    with pytest.raises(ValueError, match="needs a template-VAE model"):
+    with pytest.raises(ValueError, match="needs a VAE model"):
         model.synthesize(wave, template_from=kp.repeat(2, axis=0))
 
 
@@ -178,7 +178,7 @@ def test_import_error_messages_are_short_and_name_the_file(tmp_path):
     (taken / "notes.txt").write_text("mine")
     res = CliRunner().invoke(main, ["import-sdt", str(tmp_path / "missing.pth"), "--speaker",
                                     "x", "--stats", str(binary), "-o", str(taken)])
-    assert res.exit_code == 2 and "is not a model bundle" in res.output  # before any loading
+    assert res.exit_code == 1 and "is not a model bundle" in res.output  # before any loading
     assert (taken / "notes.txt").read_text() == "mine"
 
 

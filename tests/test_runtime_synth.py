@@ -165,7 +165,7 @@ def test_cli_synth_outputs_are_byte_identical(tmp_path, monkeypatch):
     (["--template", "1", "--num-samples", "2"], 2, "--num-samples"),
     (["--model", "nope"], 1, "known:"),
     (["--size", "641x360"], 2, "even"),
-    (["-o", "out.xyz"], 1, "unknown output format"),
+    (["-o", "out.xyz"], 2, "unknown output format"),  # checked before any work
 ])
 def test_cli_synth_errors(tmp_path, monkeypatch, args, code, text):
     monkeypatch.chdir(tmp_path)

@@ -310,7 +310,7 @@ class Model:
         if self.config.template_kind != "vae":  # an encoder of a bp bundle maps elsewhere
             raise templates.TemplateError(
                 f"model {self.name!r} has {self.config.template_kind} templates, which no "
-                f"encoder maps examples into; --template-from needs a template-VAE model")
+                f"encoder maps examples into; --template-from needs a VAE model")
         if isinstance(source, (str, os.PathLike)):
             from gesturegen.writers import read_keypoints
 

@@ -32,11 +32,9 @@ def _train_module(name: str, what: str):
 def _check_bundle_output(out: Path) -> None:
     """Refuse an -o that cannot take a bundle now, before the slow conversion."""
     if out.exists() and not out.is_dir():
-        raise click.BadParameter(f"{out} exists and is not a folder; a model bundle is a "
-                                 f"folder", param_hint="-o/--output")
+        raise ValueError(f"{out}: exists and is not a folder; a model bundle is a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / "model.json").is_file():
-        raise click.BadParameter(f"{out} exists and is not a model bundle; choose a new folder",
-                                 param_hint="-o/--output")
+        raise ValueError(f"{out}: exists and is not a model bundle; choose a new folder")
 
 
 class _EchoHandler(logging.Handler):
