@@ -110,3 +110,14 @@ def test_readme_shows_the_api():
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert "gesturegen.save(" in readme and "sample_rate=" in readme
     assert audio.SAMPLE_RATE == SR
+
+
+def test_template_from_does_not_depend_on_the_canvas(model):
+    """An example's canvas needs no option: it is rescaled by its own shoulder width."""
+    kp, _ = model.synthesize(_speech(5.0), seed=1)
+    big = kp.copy()
+    big[..., :2] = kp[..., :2] * 1.5 + np.float32(37.0)  # the same clip on a 1920x1080 canvas
+    _, small_meta = model.synthesize(_speech(1.0), template_from=kp)
+    _, big_meta = model.synthesize(_speech(1.0), template_from=big)
+    a, b = (np.asarray(m["template"]["vector"]) for m in (small_meta, big_meta))
+    assert np.abs(a - b).max() < 1e-3 * max(1.0, np.abs(a).max())

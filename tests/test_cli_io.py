@@ -159,3 +159,16 @@ def test_render_refuses_to_overwrite_its_audio(media, tmp_path):
     res = CliRunner().invoke(main, ["render", str(_write_ref(media)), "--audio", str(target),
                                     "-o", str(target)])
     assert res.exit_code == 2 and "is an input" in res.output
+
+
+def test_stdout_reader_that_leaves_early_is_no_error():
+    """`gesturegen synth speech.wav -o - | head -c 100` ends quietly with status 0."""
+    wav = Path(__file__).parents[1] / "examples" / "speech.wav"  # 12 s: more than a pipe holds
+    proc = subprocess.Popen([sys.executable, "-m", "gesturegen", "synth", str(wav), "-o", "-",
+                             "--model", TINY], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")})
+    head = proc.stdout.read(100)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0, err
+    assert head.startswith(b'{"format": "gesturegen-keypoints"') and "error" not in err
