@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from gesturegen import runtime
+from gesturegen import registry
 from gesturegen.cli import main
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
@@ -22,26 +22,26 @@ def homes(tmp_path, monkeypatch):
                                                              str(env_dir)]))
     monkeypatch.setenv("XDG_DATA_HOME", str(data))
     monkeypatch.setenv("LOCALAPPDATA", str(data))
-    monkeypatch.setattr(runtime.Path, "home", classmethod(lambda cls: data))
-    return env_dir, runtime.user_models_dir()
+    monkeypatch.setattr(registry.Path, "home", classmethod(lambda cls: data))
+    return env_dir, registry.user_models_dir()
 
 
 def test_names_are_found_on_the_search_path(homes, tmp_path, monkeypatch):
     env_dir, user_dir = homes
     assert str(tmp_path) in str(user_dir)
     with pytest.raises(ValueError, match="known: default.*GESTUREGEN_MODELS"):
-        runtime.resolve_model_dir("mymodel")
+        registry.resolve_model_dir("mymodel")
     shutil.copytree(TINY, user_dir / "mymodel")
-    assert runtime.resolve_model_dir("mymodel") == (user_dir / "mymodel").resolve()
+    assert registry.resolve_model_dir("mymodel") == (user_dir / "mymodel").resolve()
     shutil.copytree(TINY, env_dir / "mymodel")  # the environment variable comes first
-    assert runtime.resolve_model_dir("mymodel") == (env_dir / "mymodel").resolve()
+    assert registry.resolve_model_dir("mymodel") == (env_dir / "mymodel").resolve()
     shutil.copytree(TINY, env_dir / "default")  # a bundled name is never shadowed
-    assert runtime.resolve_model_dir("default") == (runtime.MODELS_DIR / "default").resolve()
+    assert registry.resolve_model_dir("default") == (registry.MODELS_DIR / "default").resolve()
     monkeypatch.chdir(tmp_path)
     wav = Path(__file__).parents[1] / "examples" / "speech.wav"
     res = CliRunner().invoke(main, ["synth", str(wav), "--model", "mymodel", "-o", "k.json"])
     assert res.exit_code == 0, res.output
-    names = [name for name, _ in runtime.find_models()]
+    names = [name for name, _ in registry.find_models()]
     assert names.count("mymodel") == 1 and names.count("default") == 1
 
 

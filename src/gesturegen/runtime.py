@@ -13,8 +13,9 @@ import numpy as np
 from gesturegen import audio, skeleton, templates
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig)
-from gesturegen.registry import (MODELS_DIR, bundled_models, find_models,  # noqa: F401
-                                 model_search_path, resolve_model_dir, user_models_dir)
+# Re-exported: callers have always found the resolver here.
+from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
+                                 model_search_path, resolve_model_dir)
 
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once

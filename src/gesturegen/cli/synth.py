@@ -226,7 +226,7 @@ def info(model):
     """List the models found (bundled, $GESTUREGEN_MODELS, the user data folder), or
     describe one model."""
     from gesturegen.config import CONFIG_FILE, ModelConfig
-    from gesturegen.runtime import find_models, model_search_path, resolve_model_dir
+    from gesturegen.registry import find_models, model_search_path, resolve_model_dir
 
     if model:
         folder = resolve_model_dir(model)
