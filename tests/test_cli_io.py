@@ -1,5 +1,6 @@
 """What synth and render take and write: any ffmpeg input, stdin, FIFOs, several files, -o -."""
 
+import io
 import json
 import os
 import subprocess
@@ -172,3 +173,13 @@ def test_stdout_reader_that_leaves_early_is_no_error():
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 0, err
     assert head.startswith(b'{"format": "gesturegen-keypoints"') and "error" not in err
+
+
+def test_stdin_that_is_a_terminal_is_refused_not_waited_on(monkeypatch):
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stdin", Terminal())
+    with pytest.raises(ValueError, match="standard input is a terminal"):
+        audio.load_audio("-")

@@ -194,6 +194,9 @@ def load_audio(source, name: str | None = None) -> np.ndarray:
     if isinstance(source, str) and source == "-":
         import sys
 
+        if sys.stdin is None or sys.stdin.isatty():  # nothing piped in: waiting would hang
+            raise ValueError("standard input is a terminal, not audio; pipe a file in, e.g. "
+                             "cat speech.wav | gesturegen synth - -o speech.json")
         return _load_file_object(sys.stdin.buffer, name or "standard input")
     path = os.fspath(source)
     name = name or path
