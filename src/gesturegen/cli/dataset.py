@@ -76,12 +76,12 @@ def stats(ctx, speaker_dir):
     """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json,
     with the motion-realism measures of its clips beside the paper's Oliver model's (and its
     posture against the real speaker a `--like` set was made like)."""
-    from gesturegen.data.report import dataset_report, format_report
-    from gesturegen.data.stats import compute_stats, write_stats
+    from gesturegen.data.report import format_report, stats_with_report
+    from gesturegen.data.stats import write_stats
 
-    result = compute_stats(speaker_dir)
-    report = dataset_report(speaker_dir)
-    path = write_stats(speaker_dir, dict(result, report=report))
+    result = stats_with_report(speaker_dir)
+    report = result["report"]
+    path = write_stats(speaker_dir, result)
     _say(ctx, f"{path}: {result['num_clips']} training clips, shoulder width "
               f"{result['shoulder_width']:.1f} px, scale factor {result['scale_factor']:.4f}")
     click.echo(format_report(report))

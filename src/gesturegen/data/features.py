@@ -11,6 +11,7 @@ WIN = 640  # samples per analysis window (40 ms): two periods of a 50 Hz voice
 ANALYSIS_RATE = SAMPLE_RATE / HOP  # 100 analysis frames per second
 F0_MIN, F0_MAX = 70.0, 400.0  # Hz, the pitch search range
 SILENCE_DB = 45.0  # dB below the clip's loud level that counts as silence
+QUIET_REF_DB = -40.0  # dBFS: a clip's loud level is never taken below this (silence stays silent)
 MIN_ONSET_GAP = 0.2  # s between two onsets (one per syllable at most)
 
 
@@ -71,7 +72,7 @@ def analyse(wave: np.ndarray, n_frames: int) -> dict:
     frames = _framed(wave, WIN)
     rms = np.sqrt(np.mean(frames.astype(np.float64) ** 2, axis=1)) + 1e-7
     db = 20.0 * np.log10(rms)
-    ref = max(np.percentile(db, 95), -60.0)  # a silent clip keeps a fixed reference
+    ref = max(np.percentile(db, 95), QUIET_REF_DB)  # a silent clip keeps a fixed reference
     loud100 = np.clip((db - ref + SILENCE_DB) / SILENCE_DB, 0.0, 1.0)
     t100 = np.arange(loud100.size) / ANALYSIS_RATE * FPS  # analysis frame times in pose frames
     t_pose = np.arange(n_frames) + 0.5

@@ -197,6 +197,7 @@ def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
 
 def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool = True) -> dict:
     """Write processed_137.csv (+ styles.csv), dataset.json and stats.json; a summary."""
+    from gesturegen.data.report import stats_with_report
     from gesturegen.data.stats import write_stats
     from gesturegen.writers import atomic_path
 
@@ -209,7 +210,7 @@ def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool
     with atomic_path(speaker_dir / INFO_NAME) as tmp, open(tmp, "w", encoding="utf-8") as f:
         json.dump(info, f, indent=1)
         f.write("\n")
-    stats_path = write_stats(speaker_dir)
+    stats_path = write_stats(speaker_dir, stats_with_report(speaker_dir))
     counts = {s: sum(r["dataset"] == s for r in rows) for s in sdt.SPLITS}
     return {"speaker_dir": str(speaker_dir), "clips": len(rows), "splits": counts,
             "stats": stats_path}

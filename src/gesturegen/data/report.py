@@ -37,6 +37,13 @@ def dataset_report(speaker_dir, split: str = "train", max_clips: int = REPORT_CL
             else None}
 
 
+def stats_with_report(speaker_dir) -> dict:
+    """stats.json's content: the speaker statistics plus this report under "report"."""
+    from gesturegen.data.stats import compute_stats
+
+    return dict(compute_stats(speaker_dir), report=dataset_report(speaker_dir))
+
+
 def format_report(report: dict) -> str:
     """The realism table (data beside the paper's Oliver model) and the calibration lines."""
     rows = {"data": report["realism"], "Oliver model": realism.OLIVER}

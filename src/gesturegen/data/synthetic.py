@@ -13,7 +13,7 @@ import numpy as np
 from gesturegen.audio import CLIP_FRAMES, FPS
 from gesturegen.data import gestures as g
 from gesturegen.data import speaker3d as s3
-from gesturegen.data.features import analyse
+from gesturegen.data.features import QUIET_REF_DB, analyse
 from gesturegen.data.speakers import get_preset
 from gesturegen.skeleton import KEEP_122, NUM_KEYPOINTS
 
@@ -45,6 +45,7 @@ JITTER_PX = (0.4, 0.7)  # detector noise at 320 px shoulder width, px: body and 
 BLINK_RATE = 0.3  # blinks per second
 MOUTH_FLOOR = 0.06  # frame RMS below this share of the clip's loud level: lips closed
 MOUTH_OPEN = 0.27  # face units of lip opening at the loud level (jaw included)
+QUIET_REF_RMS = 10 ** (QUIET_REF_DB / 20)  # a clip's loud level is never taken below -40 dBFS
 
 
 def sample_style(rng: np.random.Generator) -> dict:
@@ -135,7 +136,8 @@ def mouth_opening(energy: np.ndarray) -> np.ndarray:
     """Lip opening (face units) from the frame RMS: shut below MOUTH_FLOOR of the clip's loud
     level (silence and room noise), opening with the speech envelope above it."""
     e = np.convolve(np.pad(energy, 1, mode="edge"), [0.25, 0.5, 0.25], mode="valid")
-    ref = max(float(np.percentile(energy, 95)), 1e-3)
+    ref = max(float(np.percentile(energy, 95)), QUIET_REF_RMS)
+    e = np.where(energy < MOUTH_FLOOR * ref, 0.0, e)  # the smoothing must not open a pause
     return MOUTH_OPEN * np.clip((e - MOUTH_FLOOR * ref) / ((1 - MOUTH_FLOOR) * ref), 0, 1) ** 0.85
 
 
