@@ -154,3 +154,18 @@ def test_dataset_tts_augment_keeps_motion_and_records_it(tmp_path):
         assert np.array_equal(a["pose"], b["pose"])  # the motion follows the clean speech
         assert a["audio"].shape == b["audio"].shape
         assert (rb["augment"] == "") == np.array_equal(a["audio"], b["audio"])
+
+
+def test_committed_real_speech_matches_its_record():
+    import json
+    from pathlib import Path
+
+    from gesturegen.audio import load_audio
+
+    folder = Path(__file__).resolve().parents[1] / "examples" / "real_speech"
+    entries = json.loads((folder / "sources.json").read_text())
+    assert entries
+    for e in entries:
+        wave = load_audio(folder / e["output"])
+        assert abs(wave.size / SAMPLE_RATE - e["seconds"]) < 0.01
+        assert 0.1 < np.max(np.abs(wave)) <= 1.0 and e["license"] and e["version"]
