@@ -169,3 +169,20 @@ def test_committed_real_speech_matches_its_record():
         wave = load_audio(folder / e["output"])
         assert abs(wave.size / SAMPLE_RATE - e["seconds"]) < 0.01
         assert 0.1 < np.max(np.abs(wave)) <= 1.0 and e["license"] and e["version"]
+
+
+def test_cli_augment_and_tts_errors(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    import gesturegen.cli
+
+    def run(*args):
+        return CliRunner().invoke(gesturegen.cli.main, ["-q", "dataset", "synth", *map(str, args)])
+
+    result = run("-o", tmp_path, "--clips", 2, "-j", 1, "--augment")
+    assert result.exit_code == 0, result.output
+    rows = read_rows(tmp_path / "synth")
+    assert [r["language"] for r in rows] == ["babble"] * 2 and all("augment" in r for r in rows)
+    monkeypatch.setattr(tts, "installed", lambda: {})
+    result = run("-o", tmp_path / "b", "--clips", 2, "--audio", "tts")
+    assert result.exit_code == 1 and result.output.startswith("error: no TTS engine")

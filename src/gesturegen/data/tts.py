@@ -117,7 +117,8 @@ def speech_stream(n_samples: int, rng: np.random.Generator, languages=("en", "cm
     for the whole stream, like one speaker's recording session. rate: espeak-ng's words per
     minute, else the duration stretch (1.2 = 20 % slower than the voice's own); pitch:
     espeak-ng's 0-99, else the target mean f0 in Hz (None where the voice has its own).
-    The same rng state and the same installed engines give the same bytes.
+    rate is what was asked: festival voices other than the diphone ones (HTS, clunits) may
+    not follow Duration_Stretch. The same rng state and installed engines give the same bytes.
     """
     pairs = choices(languages, engines)
     spoken = list(dict.fromkeys(lang for lang, _ in pairs))  # in the order of `languages`
