@@ -15,6 +15,7 @@ COMMANDS = {
     "synth": "gesturegen.cli.synth:synth",
     "batch": "gesturegen.cli.synth:batch",
     "render": "gesturegen.cli.render:render",
+    "pose": "gesturegen.cli.pose:pose",
     "info": "gesturegen.cli.synth:info",
     "dataset": "gesturegen.cli.dataset:dataset",
     "train": "gesturegen.cli.train:train",

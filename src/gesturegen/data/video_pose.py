@@ -1,0 +1,219 @@
+"""MediaPipe Holistic landmarks to OpenPose 137 keypoints: the index mapping and jitter smoothing.
+
+Holistic (mediapipe 0.10.21, ``mp.solutions.holistic``) gives, per frame and normalised to
+the image (x / width, y / height):
+
+- pose: 33 landmarks with a visibility score (BlazePose topology; "left" is the person's left);
+- face: 478 face-mesh landmarks with ``refine_face_landmarks=True`` (468..472 the iris of the
+  person's right eye, 468 its centre; 473..477 the left iris, 473 its centre);
+- left and right hand: 21 landmarks each, the hand of the person's left and right (Holistic
+  crops each hand from the pose's wrist of that side, so its sides are the person's, like
+  OpenPose's "hand_left" = the person's left hand, beside BODY_25 7 "LWrist").
+
+The 137 points are BODY_25 (0..24), face 70 (25..94), left hand 21 (95..115) and right hand
+21 (116..136), in pixels, with c = 0 and x = y = 0 for a missing point, as OpenPose writes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gesturegen.skeleton import FACE, HAND_LEFT, HAND_RIGHT, NUM_KEYPOINTS
+
+# ---- BODY_25 from the 33 BlazePose landmarks ----------------------------------------------
+# BODY_25 index: BlazePose index. BlazePose names in the comments (its sides are the person's).
+BODY25_FROM_POSE = {
+    0: 0,    # Nose            <- nose
+    2: 12,   # RShoulder       <- right_shoulder
+    3: 14,   # RElbow          <- right_elbow
+    4: 16,   # RWrist          <- right_wrist
+    5: 11,   # LShoulder       <- left_shoulder
+    6: 13,   # LElbow          <- left_elbow
+    7: 15,   # LWrist          <- left_wrist
+    9: 24,   # RHip            <- right_hip
+    10: 26,  # RKnee           <- right_knee
+    11: 28,  # RAnkle          <- right_ankle
+    12: 23,  # LHip            <- left_hip
+    13: 25,  # LKnee           <- left_knee
+    14: 27,  # LAnkle          <- left_ankle
+    15: 5,   # REye            <- right_eye (the centre; 4 and 6 are its inner/outer corners)
+    16: 2,   # LEye            <- left_eye
+    17: 8,   # REar            <- right_ear
+    18: 7,   # LEar            <- left_ear
+    19: 31,  # LBigToe         <- left_foot_index (the tip of the foot)
+    21: 29,  # LHeel           <- left_heel
+    22: 32,  # RBigToe         <- right_foot_index
+    24: 30,  # RHeel           <- right_heel
+}
+# BODY_25 points BlazePose has no landmark for, made as the midpoint of two landmarks.
+BODY25_MIDPOINTS = {
+    1: (11, 12),  # Neck   <- mid-shoulders (OpenPose's neck sits there too)
+    8: (23, 24),  # MidHip <- mid-hips
+}
+# 20 LSmallToe and 23 RSmallToe have no BlazePose counterpart: always missing.
+VISIBILITY_MIN = 0.5  # below it a pose landmark counts as missing (mediapipe's drawing rule)
+
+# ---- face 70 from the 478-point face mesh -------------------------------------------------
+# The iBUG 300-W 68-point order OpenPose's face uses, each point taken from the face-mesh
+# vertex at that spot: the 468 -> 68 correspondence table published with the MediaPipe
+# community (the one quoted in mediapipe issue #1615 and its many copies). Sides are the
+# person's: "right" brow / eye is on the image's left in a frontal, unmirrored picture.
+FACE68_FROM_MESH = np.array([
+    162, 234, 93, 58, 172, 136, 149, 148, 152, 377, 378, 365, 397, 288, 323, 454, 389,  # 0-16 jaw
+    71, 63, 105, 66, 107,            # 17-21 right eyebrow, outer to inner
+    336, 296, 334, 293, 301,         # 22-26 left eyebrow, inner to outer
+    168, 197, 5, 4,                  # 27-30 nose bridge, top to tip (30: the hierarchy's head root)
+    75, 97, 2, 326, 305,             # 31-35 nose base, right to left
+    33, 160, 158, 133, 153, 144,     # 36-41 right eye: outer corner, upper lid, inner, lower lid
+    362, 385, 387, 263, 373, 380,    # 42-47 left eye: inner corner, upper lid, outer, lower lid
+    61, 39, 37, 0, 267, 269, 291, 405, 314, 17, 84, 181,  # 48-59 outer lip, from right corner
+    78, 82, 13, 312, 308, 317, 14, 87,                     # 60-67 inner lip (62, 66: centres)
+])
+FACE_PUPILS_FROM_MESH = np.array([468, 473])  # 68 right pupil, 69 left pupil: iris centres
+FACE70_FROM_MESH = np.concatenate([FACE68_FROM_MESH, FACE_PUPILS_FROM_MESH])
+MESH_POINTS = 478  # with refine_face_landmarks=True; 468 without (then no pupils)
+
+# ---- hands --------------------------------------------------------------------------------
+# MediaPipe's 21 hand landmarks are in OpenPose's hand order already: 0 wrist, then thumb
+# 1-4 (CMC, MCP, IP, tip), index 5-8, middle 9-12, ring 13-16, pinky 17-20 (MCP, PIP, DIP, tip).
+HAND_POINTS = 21
+
+FOUND_CONFIDENCE = 1.0  # Holistic scores no face or hand landmark; a found part counts as sure
+
+# ---- smoothing ----------------------------------------------------------------------------
+# One Euro filter (Casiez, Roussel and Vogel, CHI 2012): a low-pass whose cutoff rises with
+# the point's speed, so a still hand loses its jitter while a fast stroke passes with almost
+# no lag, which a fixed moving average cannot do. Holistic already filters its pose landmarks
+# (smooth_landmarks), but not the face mesh or the hands, so only those are filtered here.
+# Speeds are in shoulder widths per second, so the filter does not depend on the video's size.
+ONE_EURO = {  # part: (min_cutoff Hz, beta per SW/s, derivative cutoff Hz)
+    "hands": (1.5, 1.5, 1.0),
+    "face": (3.0, 1.5, 1.0),  # higher floor: the lips move 4-5 times a second in speech
+}
+
+
+def _pixels(norm: np.ndarray, width: int, height: int) -> np.ndarray:
+    return np.asarray(norm, dtype=np.float64)[..., :2] * (width, height)
+
+
+def _inside(xy: np.ndarray, width: int, height: int) -> np.ndarray:
+    return (xy[..., 0] >= 0) & (xy[..., 0] <= width) & (xy[..., 1] >= 0) & (xy[..., 1] <= height)
+
+
+def _body25(pose: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(25, 3) from (33, >=4) BlazePose landmarks (x, y, z, visibility), normalised."""
+    out = np.zeros((25, 3))
+    xy = _pixels(pose, width, height)
+    vis = np.asarray(pose, dtype=np.float64)[:, 3]
+    for j, i in BODY25_FROM_POSE.items():
+        out[j] = (*xy[i], vis[i])
+    for j, (a, b) in BODY25_MIDPOINTS.items():
+        out[j] = (*(xy[a] + xy[b]) / 2, min(vis[a], vis[b]))
+    out[(out[:, 2] < VISIBILITY_MIN) | ~_inside(out[:, :2], width, height)] = 0.0
+    return out
+
+
+def _found_part(points: np.ndarray, index, width: int, height: int) -> np.ndarray:
+    xy = _pixels(np.asarray(points)[index], width, height)
+    out = np.concatenate([xy, np.full((len(xy), 1), FOUND_CONFIDENCE)], axis=1)
+    out[~_inside(xy, width, height)] = 0.0
+    return out
+
+
+def holistic_to_openpose(pose, face, left_hand, right_hand, width: int, height: int) -> np.ndarray:
+    """(137, 3) pixel keypoints from one frame's Holistic landmarks (each part may be None).
+
+    pose: (33, 4) x, y, z, visibility; face: (478, 3) or (468, 3); hands: (21, 3); x and y
+    normalised to the image as MediaPipe gives them. A part that is None is missing
+    (zeros); so is any point outside the image, and a pose point under VISIBILITY_MIN.
+    """
+    kp = np.zeros((NUM_KEYPOINTS, 3))
+    if pose is not None:
+        pose = np.asarray(pose)
+        if pose.shape != (33, 4):
+            raise ValueError(f"pose landmarks must be (33, 4), got {pose.shape}")
+        kp[:25] = _body25(pose, width, height)
+    if face is not None:
+        face = np.asarray(face)
+        if face.ndim != 2 or face.shape[0] not in (468, MESH_POINTS):
+            raise ValueError(f"face landmarks must be (468 or 478, >=2), got {face.shape}")
+        kp[FACE][:68] = _found_part(face, FACE68_FROM_MESH, width, height)
+        if face.shape[0] == MESH_POINTS:  # pupils only with the refined (iris) mesh
+            kp[FACE][68:] = _found_part(face, FACE_PUPILS_FROM_MESH, width, height)
+    for part, hand in ((HAND_LEFT, left_hand), (HAND_RIGHT, right_hand)):
+        if hand is not None:
+            hand = np.asarray(hand)
+            if hand.ndim != 2 or hand.shape[0] != HAND_POINTS:
+                raise ValueError(f"hand landmarks must be (21, >=2), got {hand.shape}")
+            kp[part] = _found_part(hand, slice(None), width, height)
+    return kp.astype(np.float32)
+
+
+def shoulder_width(kp: np.ndarray, fallback: float) -> float:
+    """Median distance of points 2 and 5 over the frames that have both, else `fallback`."""
+    both = (kp[:, 2, 2] > 0) & (kp[:, 5, 2] > 0)
+    if not both.any():
+        return float(fallback)
+    return float(np.median(np.linalg.norm(kp[both, 2, :2] - kp[both, 5, :2], axis=-1)))
+
+
+def _alpha(cutoff, dt: float):
+    tau = 1.0 / (2 * np.pi * cutoff)
+    return 1.0 / (1.0 + tau / dt)
+
+
+def one_euro(xy: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float, beta: float,
+             d_cutoff: float = 1.0) -> np.ndarray:
+    """One Euro filter of (F, N, 2) tracks, in the units of `xy` per second for `beta`.
+
+    The cutoff is shared by x and y (it follows the 2D speed). A point restarts from its raw
+    value after a frame where it was missing, so a gap never drags it from where it was.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    out = xy.copy()
+    dt = 1.0 / fps
+    a_d = _alpha(d_cutoff, dt)
+    prev = xy[0].copy()
+    dprev = np.zeros(xy.shape[1:])
+    live = valid[0].copy()
+    for t in range(1, len(xy)):
+        ok = valid[t]
+        cont = ok & live  # filtered from the previous frame; others start over
+        dx = (xy[t] - prev) / dt
+        dhat = a_d * dx + (1 - a_d) * dprev
+        cutoff = min_cutoff + beta * np.linalg.norm(dhat, axis=-1)
+        a = _alpha(cutoff, dt)[:, None]
+        filt = a * xy[t] + (1 - a) * prev
+        out[t] = np.where(cont[:, None], filt, xy[t])
+        dprev = np.where(cont[:, None], dhat, 0.0)
+        prev = np.where(ok[:, None], out[t], prev)
+        live = ok
+    return out
+
+
+def smooth_track(kp: np.ndarray, fps: float, params=None) -> np.ndarray:
+    """(F, 137, 3) with the face and hands One-Euro filtered; missing points stay missing."""
+    params = params or ONE_EURO
+    kp = np.array(kp, dtype=np.float32)
+    if len(kp) < 2:
+        return kp
+    sw = shoulder_width(kp, fallback=1.0)
+    parts = {"face": [FACE], "hands": [HAND_LEFT, HAND_RIGHT]}
+    for name, slices in parts.items():
+        min_cutoff, beta, d_cutoff = params[name]
+        for s in slices:
+            valid = kp[:, s, 2] > 0
+            filt = one_euro(kp[:, s, :2] / sw, valid, fps, min_cutoff, beta, d_cutoff) * sw
+            kp[:, s, :2] = np.where(valid[..., None], filt, 0.0)
+    return kp
+
+
+def coverage(kp: np.ndarray) -> dict:
+    """Shares of frames with the body (neck + shoulders), the face, each hand and both hands."""
+    kp = np.asarray(kp)
+    found = lambda s: (kp[:, s, 2] > 0).any(axis=1)  # noqa: E731 - a one-line predicate
+    left, right = found(HAND_LEFT), found(HAND_RIGHT)
+    body = (kp[:, [1, 2, 5], 2] > 0).all(axis=1)
+    return {"frames": int(len(kp)), "body": float(body.mean()), "face": float(found(FACE).mean()),
+            "left_hand": float(left.mean()), "right_hand": float(right.mean()),
+            "both_hands": float((left & right).mean())}

@@ -1,0 +1,213 @@
+"""Pose tracks from a video with MediaPipe Holistic: frame sampling, checkpoints to resume."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gesturegen.data.video_pose import holistic_to_openpose, smooth_track
+
+MEDIAPIPE_VERSION = "0.10.21"  # the last release with mp.solutions and its models in the wheel
+LEAN_INSTALL = (f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} && pip install absl-py "
+                "attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib 'numpy<2'")
+MODEL_COMPLEXITY = 1  # 0 and 2 download their model at start and fail offline
+CHECKPOINT_FRAMES = 300  # output frames between checkpoints (20 s of video at 15 fps)
+PARTIAL_VERSION = 1
+
+
+
+def import_mediapipe():
+    """The mediapipe module, or RuntimeError saying how to install it the lean way."""
+    try:
+        import mediapipe as mp  # optional and heavy: only `gesturegen pose` needs it
+        holistic = mp.solutions.holistic
+    except (ImportError, AttributeError) as e:
+        raise RuntimeError(
+            f"pose extraction needs mediapipe {MEDIAPIPE_VERSION} ({e}); it needs numpy < 2, so "
+            f"install it in a separate virtual environment with gesturegen, the lean way: "
+            f"{LEAN_INSTALL}") from e
+    return holistic
+
+
+@contextlib.contextmanager
+def _native_stderr_muted(muted: bool = True):
+    """Silence fd 2 while mediapipe's C++ side prints its page of start-up warnings."""
+    if not muted:
+        yield
+        return
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _array(landmarks, with_visibility: bool = False):
+    if landmarks is None:
+        return None
+    if with_visibility:
+        return np.array([(p.x, p.y, p.z, p.visibility) for p in landmarks.landmark])
+    return np.array([(p.x, p.y, p.z) for p in landmarks.landmark])
+
+
+class HolisticTracker:
+    """One MediaPipe Holistic graph in video mode: BGR frames in, (137, 3) keypoints out."""
+
+    def __init__(self, static: bool = False, verbose: bool = False):
+        holistic = import_mediapipe()
+        self._verbose = verbose
+        self._started = False
+        with _native_stderr_muted(not verbose):
+            self._graph = holistic.Holistic(static_image_mode=static,
+                                            model_complexity=MODEL_COMPLEXITY,
+                                            smooth_landmarks=True, refine_face_landmarks=True)
+
+    def __call__(self, bgr: np.ndarray) -> np.ndarray:
+        import cv2  # the runtime's image library
+
+        h, w = bgr.shape[:2]
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        if self._started:
+            res = self._graph.process(rgb)
+        else:  # the first frame loads the models, and logs again
+            with _native_stderr_muted(not self._verbose):
+                res = self._graph.process(rgb)
+            self._started = True
+        return holistic_to_openpose(_array(res.pose_landmarks, True), _array(res.face_landmarks),
+                                    _array(res.left_hand_landmarks),
+                                    _array(res.right_hand_landmarks), w, h)
+
+    def close(self):
+        self._graph.close()
+
+
+def open_video(path):
+    """(cv2.VideoCapture, fps, frame count or 0); ValueError naming the file if unreadable."""
+    import cv2  # the runtime's video reader
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: video file not found")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(f"{path}: cannot be read as a video; check the file, or convert it "
+                         f"with ffmpeg -i {path.name} -c:v libx264 fixed.mp4")
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    count = int(max(cap.get(cv2.CAP_PROP_FRAME_COUNT), 0))
+    if not fps or not np.isfinite(fps) or fps <= 0:
+        cap.release()
+        raise ValueError(f"{path}: the video stream has no frame rate; re-encode it with "
+                         f"ffmpeg -i {path.name} -r 30 fixed.mp4")
+    return cap, float(fps), count
+
+
+def source_frame(k: int, src_fps: float, fps: float) -> int:
+    """Index of the video frame shown at output frame k's time (the nearest one)."""
+    return int(np.floor(k * src_fps / fps + 0.5))
+
+
+def _identity(path: Path, fps: float) -> dict:
+    st = path.stat()
+    return {"video": path.name, "bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "fps": fps,
+            "version": PARTIAL_VERSION}
+
+
+def _load_partial(partial: Path, ident: dict):
+    """(raw keypoints so far, next source frame, canvas) of a matching checkpoint, or None."""
+    if not partial.is_file():
+        return None
+    try:
+        with np.load(partial, allow_pickle=False) as z:
+            if json.loads(str(z["identity"])) != ident:
+                return None
+            return z["raw"], int(z["next_source"]), tuple(int(v) for v in z["canvas"])
+    except (OSError, KeyError, ValueError):
+        return None  # a torn or foreign file: start over
+
+
+def _save_partial(partial: Path, ident: dict, raw, next_source: int, canvas) -> None:
+    from gesturegen.writers import atomic_path
+
+    with atomic_path(partial) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, identity=np.array(json.dumps(ident)), raw=np.asarray(raw, np.float32),
+                 next_source=np.int64(next_source), canvas=np.asarray(canvas, np.int64))
+
+
+def _progress(total: int, initial: int, enabled: bool, name: str):
+    from tqdm import tqdm  # progress bars only when shown
+
+    return tqdm(total=total or None, initial=initial, unit="frame", desc=f"pose {name}",
+                disable=not enabled, dynamic_ncols=True)
+
+
+def track_video(video, fps: float = 15.0, partial=None, progress: bool = False,
+                tracker=None) -> tuple[np.ndarray, dict]:
+    """(F, 137, 3) smoothed keypoints of a video at `fps`, F = floor(duration x fps); meta.
+
+    Only the video frames nearest to each output time go through Holistic. With `partial`
+    (a file path), raw keypoints are checkpointed every CHECKPOINT_FRAMES frames and a run
+    that stopped resumes there; the file is removed when the track is done.
+    """
+    video = Path(video)
+    cap, src_fps, count = open_video(video)
+    ident = _identity(video, fps)
+    partial = Path(partial) if partial is not None else None
+    state = _load_partial(partial, ident) if partial else None
+    raw, next_src, canvas = (list(state[0]), state[1], state[2]) if state else ([], 0, None)
+    own = tracker is None
+    bar = _progress(int(count * fps / src_fps), len(raw), progress, video.name)
+    try:
+        tracker = tracker or HolisticTracker()
+        n_read = _skip(cap, next_src, video)
+        last_saved = len(raw)
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            i, n_read = n_read, n_read + 1
+            canvas = canvas or (frame.shape[1], frame.shape[0])
+            if source_frame(len(raw), src_fps, fps) > i:
+                continue
+            kp = tracker(frame)
+            while source_frame(len(raw), src_fps, fps) <= i:  # --fps above the video's repeats
+                raw.append(kp)
+                bar.update(1)
+            if partial and len(raw) - last_saved >= CHECKPOINT_FRAMES:
+                _save_partial(partial, ident, raw, n_read, canvas)
+                last_saved = len(raw)
+    finally:
+        bar.close()
+        cap.release()
+        if own and tracker is not None:
+            tracker.close()
+    n_out = int(np.floor(n_read * fps / src_fps + 1e-9))
+    if n_out < 1 or not raw:
+        raise ValueError(f"{video}: no frame could be decoded; the file may be damaged")
+    raw = (raw + raw[-1:] * n_out)[:n_out]  # the last frames may round past the video's end
+    kp = smooth_track(np.stack(raw), fps)
+    if partial:
+        with contextlib.suppress(OSError):
+            partial.unlink()
+    meta = {"fps": float(fps), "canvas": {"width": int(canvas[0]), "height": int(canvas[1])},
+            "source": {"video": video.name, "fps": src_fps, "frames": n_read,
+                       "tracker": f"mediapipe {MEDIAPIPE_VERSION} holistic"}}
+    return kp, meta
+
+
+def _skip(cap, n: int, video: Path) -> int:
+    """Step over the first n frames (a resumed run); grab() does not convert them."""
+    for i in range(n):
+        if not cap.grab():
+            raise ValueError(f"{video}: has fewer frames than its checkpoint says ({i} < {n}); "
+                             f"delete the partial file and run again")
+    return n
