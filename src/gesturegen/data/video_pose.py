@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gesturegen.skeleton import FACE, HAND_LEFT, HAND_RIGHT, NUM_KEYPOINTS
+from gesturegen.skeleton import BODY, FACE, HAND_LEFT, HAND_RIGHT, NUM_KEYPOINTS
 
 # ---- BODY_25 from the 33 BlazePose landmarks ----------------------------------------------
 # BODY_25 index: BlazePose index. BlazePose names in the comments (its sides are the person's).
@@ -82,14 +82,19 @@ FOUND_CONFIDENCE = 1.0  # Holistic scores no face or hand landmark; a found part
 
 # ---- smoothing ----------------------------------------------------------------------------
 # One Euro filter (Casiez, Roussel and Vogel, CHI 2012): a low-pass whose cutoff rises with
-# the point's speed, so a still hand loses its jitter while a fast stroke passes with almost
-# no lag, which a fixed moving average cannot do. Holistic already filters its pose landmarks
-# (smooth_landmarks), but not the face mesh or the hands, so only those are filtered here.
-# Speeds are in shoulder widths per second, so the filter does not depend on the video's size.
+# the point's speed, so a still arm loses its jitter while a fast stroke passes with almost
+# no lag, which a fixed moving average cannot do. Speeds are in shoulder widths (SW) per
+# second, so the filter does not depend on the video's size. Measured on a packaged portrait
+# (a video of it with pixel noise, and one moving 0.6 SW/s): the body's raw jitter of 1.98
+# px/frame falls to 0.92 while the error against the known motion grows from 9.5 to 10.1 px.
+# Holistic's own pose filter (smooth_landmarks) is off: it lagged to 14.8 px on the same
+# motion. The face mesh is left as tracked: its jitter was 0.46 px/frame, below what any
+# filter would cost in lag (2.7 -> 5.9 px at best), and the lips must keep their syllables.
 ONE_EURO = {  # part: (min_cutoff Hz, beta per SW/s, derivative cutoff Hz)
-    "hands": (1.5, 1.5, 1.0),
-    "face": (3.0, 1.5, 1.0),  # higher floor: the lips move 4-5 times a second in speech
+    "body": (1.0, 20.0, 1.0),
+    "hands": (1.0, 20.0, 1.0),
 }
+_SMOOTHED_PARTS = {"body": [BODY], "hands": [HAND_LEFT, HAND_RIGHT]}
 
 
 def _pixels(norm: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -192,14 +197,13 @@ def one_euro(xy: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float, b
 
 
 def smooth_track(kp: np.ndarray, fps: float, params=None) -> np.ndarray:
-    """(F, 137, 3) with the face and hands One-Euro filtered; missing points stay missing."""
+    """(F, 137, 3) with the body and hands One-Euro filtered; missing points stay missing."""
     params = params or ONE_EURO
     kp = np.array(kp, dtype=np.float32)
     if len(kp) < 2:
         return kp
     sw = shoulder_width(kp, fallback=1.0)
-    parts = {"face": [FACE], "hands": [HAND_LEFT, HAND_RIGHT]}
-    for name, slices in parts.items():
+    for name, slices in _SMOOTHED_PARTS.items():
         min_cutoff, beta, d_cutoff = params[name]
         for s in slices:
             valid = kp[:, s, 2] > 0

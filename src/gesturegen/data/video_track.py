@@ -70,7 +70,8 @@ class HolisticTracker:
         with _native_stderr_muted(not verbose):
             self._graph = holistic.Holistic(static_image_mode=static,
                                             model_complexity=MODEL_COMPLEXITY,
-                                            smooth_landmarks=True, refine_face_landmarks=True)
+                                            smooth_landmarks=False,  # ours is lighter: video_pose
+                                            refine_face_landmarks=True)
 
     def __call__(self, bgr: np.ndarray) -> np.ndarray:
         import cv2  # the runtime's image library

@@ -1,0 +1,285 @@
+"""`gesturegen pose`: the Holistic -> OpenPose 137 mapping, smoothing, resume, and real photos."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import gesturegen.cli
+from gesturegen.data import video_pose as vp
+from gesturegen.data import video_track as vt
+from gesturegen.skeleton import FACE, HAND_LEFT, HAND_RIGHT
+from gesturegen.writers import read_keypoints
+
+W, H = 640, 480
+
+
+def _pose33(rng):
+    pose = np.zeros((33, 4))
+    pose[:, :2] = rng.uniform(0.1, 0.9, (33, 2))
+    pose[:, 3] = 0.9
+    return pose
+
+
+def test_body25_from_blazepose():
+    rng = np.random.default_rng(0)
+    pose = _pose33(rng)
+    pose[27, 3] = 0.2  # left ankle barely visible: missing, as OpenPose would leave it
+    pose[28, :2] = (1.2, 0.5)  # right ankle outside the image: missing
+    kp = vp.holistic_to_openpose(pose, None, None, None, W, H)
+    px = pose[:, :2] * (W, H)
+    assert np.allclose(kp[5, :2], px[11], atol=1e-3) and np.allclose(kp[2, :2], px[12], atol=1e-3)
+    assert np.allclose(kp[7, :2], px[15], atol=1e-3)  # LWrist = the person's left wrist
+    assert np.allclose(kp[1, :2], (px[11] + px[12]) / 2, atol=1e-3)  # neck = mid-shoulders
+    assert np.allclose(kp[8, :2], (px[23] + px[24]) / 2, atol=1e-3)  # MidHip = mid-hips
+    assert np.allclose(kp[15, :2], px[5], atol=1e-3) and np.allclose(kp[16, :2], px[2], atol=1e-3)
+    assert np.all(kp[[14, 11, 20, 23]] == 0)  # invisible, outside, and the two small toes
+    assert np.allclose(kp[0, 2], 0.9) and np.all(kp[25:] == 0)  # no face or hands given
+
+
+def test_face_hands_and_missing_parts():
+    rng = np.random.default_rng(1)
+    mesh = rng.uniform(0.2, 0.8, (478, 3))
+    left, right = rng.uniform(0.1, 0.5, (21, 3)), rng.uniform(0.5, 0.9, (21, 3))
+    right[20, 1] = -0.1  # a fingertip out of the image: just that point missing
+    kp = vp.holistic_to_openpose(None, mesh, left, right, W, H)
+    assert np.all(kp[:25] == 0)  # no pose: body missing
+    face = kp[FACE]
+    assert np.allclose(face[:, :2], mesh[vp.FACE70_FROM_MESH, :2] * (W, H), atol=1e-3)
+    assert np.allclose(face[68, :2], mesh[468, :2] * (W, H), atol=1e-3)  # right pupil
+    assert np.allclose(kp[HAND_LEFT][:, :2], left[:, :2] * (W, H), atol=1e-3)  # same order
+    assert np.all(kp[HAND_RIGHT][20] == 0) and np.all(kp[HAND_RIGHT][:20, 2] == 1)
+    no_iris = vp.holistic_to_openpose(None, mesh[:468], None, None, W, H)
+    assert np.all(no_iris[FACE][68:] == 0) and np.all(no_iris[FACE][:68, 2] == 1)
+    with pytest.raises(ValueError, match="hand"):
+        vp.holistic_to_openpose(None, None, left[:20], None, W, H)
+    with pytest.raises(ValueError, match="pose"):
+        vp.holistic_to_openpose(np.zeros((25, 4)), None, None, None, W, H)
+
+
+def test_tables_are_well_formed():
+    assert len(vp.FACE70_FROM_MESH) == 70 and len(set(vp.FACE70_FROM_MESH.tolist())) == 70
+    assert vp.FACE68_FROM_MESH.max() < 468 and set(vp.FACE_PUPILS_FROM_MESH) == {468, 473}
+    mapped = set(vp.BODY25_FROM_POSE) | set(vp.BODY25_MIDPOINTS)
+    assert mapped == set(range(25)) - {20, 23}
+    assert len(set(vp.BODY25_FROM_POSE.values())) == len(vp.BODY25_FROM_POSE)
+
+
+def test_one_euro_removes_jitter_and_keeps_strokes():
+    rng = np.random.default_rng(2)
+    n, fps = 150, 15.0
+    still = np.zeros((n, 1, 2)) + rng.normal(0, 0.01, (n, 1, 2))  # 1% SW jitter
+    valid = np.ones((n, 1), bool)
+    out = vp.one_euro(still, valid, fps, *vp.ONE_EURO["hands"])
+    assert out[20:].std() < 0.7 * still[20:].std()
+    # A stroke: 1 SW in 4 frames (3.75 SW/s), then held. The filter must follow it closely.
+    path = np.clip((np.arange(n) - 50) / 4.0, 0, 1)
+    stroke = np.stack([path, np.zeros(n)], -1)[:, None]
+    follow = vp.one_euro(stroke, valid, fps, *vp.ONE_EURO["hands"])
+    lag = np.abs(follow[:, 0, 0] - path)
+    assert lag.max() < 0.15 and lag[58:].max() < 0.02  # well inside a stroke frame, then caught
+    # (A moving average of 5 frames, for comparison, is 0.5 SW behind mid-stroke.)
+    # After a gap the point restarts where it is found, not dragged from the old place.
+    gap = stroke.copy()
+    gvalid = valid.copy()
+    gvalid[52:58] = False
+    jumped = vp.one_euro(gap, gvalid, fps, *vp.ONE_EURO["hands"])
+    assert np.isclose(jumped[58, 0, 0], 1.0)
+
+
+def test_smooth_track_keeps_missing_points_and_the_face():
+    rng = np.random.default_rng(3)
+    kp = np.zeros((40, 137, 3), np.float32)
+    kp[:, :25] = (100, 100, 0.9)
+    kp[:, 2, 0], kp[:, 5, 0] = 50, 250  # shoulder width 200 px
+    kp[:, FACE] = (120, 60, 1.0)
+    kp[:, HAND_LEFT] = (300, 300, 1.0)
+    kp[:, HAND_LEFT, :2] += rng.normal(0, 3, (40, 21, 2))
+    kp[:, FACE, :2] += rng.normal(0, 1, (40, 70, 2))
+    kp[10:14, HAND_LEFT] = 0  # hand lost for 4 frames
+    kp[:, 8] = 0  # no hips in view
+    out = vp.smooth_track(kp, 15.0)
+    assert np.all(out[10:14, HAND_LEFT] == 0) and np.all(out[:, 8] == 0)
+    assert np.array_equal(out[:, FACE], kp[:, FACE])  # the face is left as tracked
+    assert np.allclose(out[:, [2, 5]], kp[:, [2, 5]])  # still points stay put
+    assert out[20:, HAND_LEFT, 0].std() < 0.7 * kp[20:, HAND_LEFT, 0].std()
+    cov = vp.coverage(out)
+    assert cov["left_hand"] == pytest.approx(36 / 40) and cov["both_hands"] == 0
+    assert cov["body"] == 1 and cov["face"] == 1
+
+
+# ---- the video loop, with a stand-in tracker (no mediapipe needed) -------------------------
+
+def _dot_video(path, n, fps=30.0, size=(96, 64)):
+    """Frame i shows a white dot at x = 10 + 2 i: the frame's index can be read back."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for i in range(n):
+        frame = np.zeros((size[1], size[0], 3), np.uint8)
+        cv2.circle(frame, (10 + 2 * i, 32), 3, (255, 255, 255), -1)
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+class DotTracker:
+    """Puts the nose on the dot; can stop after a given number of frames, like a killed run."""
+
+    def __init__(self, stop_after=None):
+        self.calls, self.stop_after = 0, stop_after
+
+    def __call__(self, bgr):
+        if self.stop_after is not None and self.calls >= self.stop_after:
+            raise KeyboardInterrupt
+        self.calls += 1
+        ys, xs = np.nonzero(bgr[..., 0] > 128)
+        kp = np.zeros((137, 3), np.float32)
+        kp[0] = (xs.mean(), ys.mean(), 1.0)
+        return kp
+
+    def close(self):
+        pass
+
+
+def test_track_samples_frames_and_resumes(tmp_path, monkeypatch):
+    video = _dot_video(tmp_path / "dots.mp4", 40)
+    full, meta = vt.track_video(video, fps=15.0, tracker=DotTracker())
+    assert len(full) == 20 and meta["canvas"] == {"width": 96, "height": 64}
+    assert np.allclose(full[:, 0, 0], 10 + 2 * 2 * np.arange(20), atol=1.0)  # every 2nd frame
+    monkeypatch.setattr(vt, "CHECKPOINT_FRAMES", 4)
+    partial = tmp_path / ".track.partial.npz"
+    with pytest.raises(KeyboardInterrupt):
+        vt.track_video(video, fps=15.0, partial=partial, tracker=DotTracker(stop_after=10))
+    assert partial.is_file()
+    again = DotTracker()
+    resumed, _ = vt.track_video(video, fps=15.0, partial=partial, tracker=again)
+    assert again.calls == 12 and not partial.exists()  # 8 frames were checkpointed
+    assert np.allclose(resumed, full, atol=1e-4)
+    up, _ = vt.track_video(video, fps=60.0, tracker=DotTracker())
+    assert len(up) == 80  # above the video's rate, frames repeat
+
+
+def _cli(*args):
+    return CliRunner().invoke(gesturegen.cli.main, ["-q", *map(str, args)])
+
+
+def _one_error(result, *words):
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert result.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: "), \
+        result.output
+    for w in words:
+        assert w in lines[0]
+
+
+def test_cli_errors(tmp_path, monkeypatch):
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video at all")
+    _one_error(_cli("pose", junk, "-o", tmp_path / "t.json"), "junk.mp4", "cannot be read")
+    _one_error(_cli("pose", tmp_path / "none.mp4", "-o", tmp_path / "t.json"), "not found")
+    video = _dot_video(tmp_path / "dots.mp4", 10)
+    monkeypatch.setitem(sys.modules, "mediapipe", None)  # as if not installed
+    _one_error(_cli("pose", video, "-o", tmp_path / "t.json"), "--no-deps mediapipe==0.10.21",
+               "numpy<2")
+    assert _cli("pose", video, "-o", tmp_path / "t.mp4").exit_code == 1  # not a keypoint file
+
+
+# ---- real photos through MediaPipe (skipped where it is not installed) ---------------------
+
+def _photos():
+    """Photos of people that ship inside packages: name -> path (those installed)."""
+    found = {}
+    if importlib.util.find_spec("matplotlib"):
+        import matplotlib.cbook
+
+        found["grace_hopper"] = matplotlib.cbook.get_sample_data("grace_hopper.jpg",
+                                                                 asfileobj=False)
+    spec = importlib.util.find_spec("skimage")  # the file only: skimage is not imported
+    if spec and spec.submodule_search_locations:
+        astronaut = Path(spec.submodule_search_locations[0]) / "data" / "astronaut.png"
+        if astronaut.is_file():
+            found["astronaut"] = astronaut
+    return found
+
+
+needs_mediapipe = pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None,
+                                     reason="mediapipe not installed (see the README)")
+
+
+@pytest.fixture(scope="module")
+def still_tracker():
+    tracker = vt.HolisticTracker(static=True)
+    yield tracker
+    tracker.close()
+
+
+def _check_person(kp, name):
+    face = kp[FACE]
+    assert np.all(kp[[0, 1, 2, 5, 15, 16], 2] > 0), f"{name}: head or shoulders missing"
+    assert np.all(face[:, 2] > 0), f"{name}: face missing"
+    nose, eyes_y = face[30, 1], face[36:48, 1]
+    assert eyes_y.max() < nose < face[48:68, 1].min(), f"{name}: eyes, nose, mouth out of order"
+    assert face[48:68, 1].max() < face[8, 1], f"{name}: chin above the mouth"
+    assert face[17:27, 1].max() < eyes_y.mean(), f"{name}: brows below the eyes"
+    assert kp[15, 1] < kp[0, 1] and kp[16, 1] < kp[0, 1]  # BODY_25 eyes above the nose
+    # Frontal, unmirrored photos: the person's right is on the image's left.
+    assert kp[2, 0] < kp[1, 0] < kp[5, 0] and face[36, 0] < face[45, 0] and kp[15, 0] < kp[16, 0]
+    eye_gap = np.linalg.norm(face[68, :2] - face[69, :2])
+    assert np.linalg.norm(kp[2, :2] - kp[5, :2]) > 2.5 * eye_gap, f"{name}: shoulders too close"
+    assert kp[1, 1] > face[8, 1], f"{name}: neck not below the chin"
+    for pupil, (a, b) in ((68, (36, 39)), (69, (42, 45))):  # pupils between their eye corners
+        lo, hi = sorted((face[a, 0], face[b, 0]))
+        assert lo < face[pupil, 0] < hi, f"{name}: pupil {pupil} outside its eye"
+    x0, x1 = face[0:17, 0].min(), face[0:17, 0].max()
+    assert np.all((face[17:, 0] > x0) & (face[17:, 0] < x1)), f"{name}: face points off the face"
+
+
+@needs_mediapipe
+@pytest.mark.parametrize("name", sorted(_photos()))
+def test_points_land_on_real_photos(name, still_tracker):
+    image = cv2.imread(str(_photos()[name]))
+    assert image is not None
+    _check_person(still_tracker(image), name)
+
+
+def _moving(image, n):
+    """n frames of the photo shifted and scaled by known amounts; (frames, affine maps)."""
+    h, w = image.shape[:2]
+    frames, maps = [], []
+    for t in range(n):
+        s = 1.0 + 0.12 * np.sin(2 * np.pi * t / n)
+        dx, dy = 30 * np.sin(4 * np.pi * t / n), 15 * np.cos(2 * np.pi * t / n)
+        m = np.array([[s, 0, (1 - s) * w / 2 + dx], [0, s, (1 - s) * h / 2 + dy]])
+        frames.append(cv2.warpAffine(image, m, (w, h), borderMode=cv2.BORDER_REPLICATE))
+        maps.append(m)
+    return frames, maps
+
+
+@needs_mediapipe
+def test_track_follows_a_moving_photo(tmp_path, still_tracker):
+    image = cv2.imread(str(_photos()["grace_hopper"]))
+    ref = still_tracker(image)
+    frames, maps = _moving(image, 24)
+    path = tmp_path / "moving.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0,
+                             image.shape[1::-1])
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    kp, meta = vt.track_video(path, fps=15.0)
+    assert len(kp) == 12 and meta["canvas"] == {"width": 512, "height": 600}
+    sw = np.linalg.norm(ref[2, :2] - ref[5, :2])
+    body, face = [0, 1, 2, 5, 15, 16], list(range(25, 95))
+    expect = np.stack([ref[:, :2] @ m[:, :2].T + m[:, 2]
+                       for m in (maps[vt.source_frame(k, 30.0, 15.0)] for k in range(len(kp)))])
+    err = np.linalg.norm(kp[:, :, :2] - expect, axis=-1)
+    moved = np.linalg.norm(expect[:, 0] - expect[0, 0], axis=-1).max()
+    assert moved > 0.1 * sw  # the photo really moves (about 40 px)
+    assert err[:, face].max() < 0.03 * sw, f"face off by {err[:, face].max():.1f} px"
+    assert err[:, body].mean() < 0.05 * sw and err[:, body].max() < 0.12 * sw, err[:, body]
+    track = tmp_path / "t.npz"
+    assert _cli("pose", path, "-o", track).exit_code == 0
+    back, meta = read_keypoints(track)
+    assert back.shape == kp.shape and meta["canvas"]["width"] == 512
