@@ -188,20 +188,36 @@ def test_cli_errors(tmp_path, monkeypatch):
 
 # ---- real photos through MediaPipe (skipped where it is not installed) ---------------------
 
-def _photos():
-    """Photos of people that ship inside packages: name -> path (those installed)."""
-    found = {}
-    if importlib.util.find_spec("matplotlib"):
-        import matplotlib.cbook
+def _package_file(package, *parts):
+    """A data file inside an installed package, found without importing the package."""
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    path = Path(spec.submodule_search_locations[0]).joinpath(*parts)
+    return path if path.is_file() else None
 
-        found["grace_hopper"] = matplotlib.cbook.get_sample_data("grace_hopper.jpg",
-                                                                 asfileobj=False)
-    spec = importlib.util.find_spec("skimage")  # the file only: skimage is not imported
-    if spec and spec.submodule_search_locations:
-        astronaut = Path(spec.submodule_search_locations[0]) / "data" / "astronaut.png"
-        if astronaut.is_file():
-            found["astronaut"] = astronaut
-    return found
+
+# Photos of people that ship inside packages: name -> (package, path, crop x0 y0 x1 y1 or None).
+# The bus photo's people are small; the man by the bus is cut out and doubled, which is when
+# Holistic finds both of his hands (his right arm hangs, his left hand lies on his chest).
+PHOTOS = {
+    "grace_hopper": ("matplotlib", ("mpl-data", "sample_data", "grace_hopper.jpg"), None),
+    "astronaut": ("skimage", ("data", "astronaut.png"), None),
+    "bus_man": ("ultralytics", ("assets", "bus.jpg"), (150, 350, 550, 900)),
+}
+
+
+def _photo(name):
+    package, parts, crop = PHOTOS[name]
+    path = _package_file(package, *parts)
+    if path is None:
+        pytest.skip(f"{package} is not installed (its photo {parts[-1]} is used)")
+    image = cv2.imread(str(path))
+    assert image is not None, path
+    if crop is not None:
+        x0, y0, x1, y1 = crop
+        image = cv2.resize(image[y0:y1, x0:x1], None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+    return image
 
 
 needs_mediapipe = pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None,
@@ -233,15 +249,30 @@ def _check_person(kp, name):
         lo, hi = sorted((face[a, 0], face[b, 0]))
         assert lo < face[pupil, 0] < hi, f"{name}: pupil {pupil} outside its eye"
     x0, x1 = face[0:17, 0].min(), face[0:17, 0].max()
-    assert np.all((face[17:, 0] > x0) & (face[17:, 0] < x1)), f"{name}: face points off the face"
+    pad = 0.1 * (x1 - x0)  # a turned head's brow may pass its jaw line a little
+    inside = (face[17:, 0] > x0 - pad) & (face[17:, 0] < x1 + pad)
+    assert np.all(inside), f"{name}: face points off the face"
 
 
 @needs_mediapipe
-@pytest.mark.parametrize("name", sorted(_photos()))
+@pytest.mark.parametrize("name", sorted(PHOTOS))
 def test_points_land_on_real_photos(name, still_tracker):
-    image = cv2.imread(str(_photos()[name]))
-    assert image is not None
-    _check_person(still_tracker(image), name)
+    _check_person(still_tracker(_photo(name)), name)
+
+
+@needs_mediapipe
+def test_hands_sit_on_their_own_wrists(still_tracker):
+    kp = still_tracker(_photo("bus_man"))
+    sw = np.linalg.norm(kp[2, :2] - kp[5, :2])
+    for hand, wrist, other in ((HAND_LEFT, 7, 4), (HAND_RIGHT, 4, 7)):
+        pts = kp[hand]
+        assert np.all(pts[:, 2] > 0), "a hand was not found"
+        assert np.linalg.norm(pts[0, :2] - kp[wrist, :2]) < 0.1 * sw  # its own wrist...
+        assert np.linalg.norm(pts[0, :2] - kp[other, :2]) > 0.5 * sw  # ...not the other one
+        tips = pts[[4, 8, 12, 16, 20], :2]
+        span = np.linalg.norm(tips - pts[0, :2], axis=-1)
+        assert np.all((span > 0.1 * sw) & (span < 0.8 * sw))  # fingers a hand long
+    assert kp[4, 1] > kp[3, 1] > kp[2, 1]  # his right arm hangs: shoulder, elbow, wrist down
 
 
 def _moving(image, n):
@@ -259,7 +290,7 @@ def _moving(image, n):
 
 @needs_mediapipe
 def test_track_follows_a_moving_photo(tmp_path, still_tracker):
-    image = cv2.imread(str(_photos()["grace_hopper"]))
+    image = _photo("grace_hopper")
     ref = still_tracker(image)
     frames, maps = _moving(image, 24)
     path = tmp_path / "moving.mp4"
