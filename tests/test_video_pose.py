@@ -128,13 +128,14 @@ def _dot_video(path, n, fps=30.0, size=(96, 64)):
 class DotTracker:
     """Puts the nose on the dot; can stop after a given number of frames, like a killed run."""
 
-    def __init__(self, stop_after=None):
-        self.calls, self.stop_after = 0, stop_after
+    def __init__(self, stop_after=None, watch=None):
+        self.calls, self.stop_after, self.watch, self.seen = 0, stop_after, watch, []
 
     def __call__(self, bgr):
         if self.stop_after is not None and self.calls >= self.stop_after:
             raise KeyboardInterrupt
         self.calls += 1
+        self.seen.append(self.watch is not None and self.watch.exists())
         ys, xs = np.nonzero(bgr[..., 0] > 128)
         kp = np.zeros((137, 3), np.float32)
         kp[0] = (xs.mean(), ys.mean(), 1.0)
@@ -151,12 +152,14 @@ def test_track_samples_frames_and_resumes(tmp_path, monkeypatch):
     assert np.allclose(full[:, 0, 0], 10 + 2 * 2 * np.arange(20), atol=1.0)  # every 2nd frame
     monkeypatch.setattr(vt, "CHECKPOINT_FRAMES", 4)
     partial = tmp_path / ".track.partial.npz"
+    stopped = DotTracker(stop_after=10, watch=partial)
     with pytest.raises(KeyboardInterrupt):
-        vt.track_video(video, fps=15.0, partial=partial, tracker=DotTracker(stop_after=10))
-    assert partial.is_file()
+        vt.track_video(video, fps=15.0, partial=partial, tracker=stopped)
+    assert stopped.seen == [False] * 4 + [True] * 6  # saved every 4 frames, for a hard kill
+    assert partial.is_file()  # and on the interrupt
     again = DotTracker()
     resumed, _ = vt.track_video(video, fps=15.0, partial=partial, tracker=again)
-    assert again.calls == 12 and not partial.exists()  # 8 frames were checkpointed
+    assert again.calls == 10 and not partial.exists()  # the 10 done are not tracked again
     assert np.allclose(resumed, full, atol=1e-4)
     up, _ = vt.track_video(video, fps=60.0, tracker=DotTracker())
     assert len(up) == 80  # above the video's rate, frames repeat

@@ -67,10 +67,14 @@ def stats(ctx, speaker_dir):
 
 
 @dataset.command(name="import")
-@click.option("--keypoints", required=True, type=click.Path(),
+@click.option("--keypoints", type=click.Path(),
               help="OpenPose output folder (one *_keypoints.json per frame).")
-@click.option("--audio", "audio_path", required=True, type=click.Path(),
+@click.option("--audio", "audio_path", type=click.Path(),
               help="The recording's audio: a sound file or the video itself.")
+@click.option("--video", "videos", multiple=True, type=click.Path(dir_okay=False),
+              help="A plain video of the speaker, tracked here with MediaPipe (needs "
+                   "mediapipe, see the README); repeat for more videos. Replaces "
+                   "--keypoints and --audio.")
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Dataset root; the speaker folder is made inside it.")
 @click.option("--speaker", required=True, help="Speaker folder name.")
@@ -78,8 +82,15 @@ def stats(ctx, speaker_dir):
               help="Frame rate of the keypoints (default: the video's, else inferred).")
 @click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
 @click.pass_context
-def import_(ctx, keypoints, audio_path, out_dir, speaker, fps, overwrite):
-    """Build a dataset from an OpenPose recording plus its audio."""
+def import_(ctx, keypoints, audio_path, videos, out_dir, speaker, fps, overwrite):
+    """Build a dataset from an OpenPose recording plus its audio, or from plain videos."""
+    if videos:
+        if keypoints or audio_path or fps:
+            raise click.UsageError("--video takes no --keypoints, --audio or --fps: the pose "
+                                   "and the sound both come from the video")
+        return _import_videos(ctx, videos, out_dir, speaker, overwrite)
+    if not (keypoints and audio_path):
+        raise click.UsageError("pass --keypoints and --audio, or --video")
     from gesturegen.data.openpose_import import import_recording
 
     summary = import_recording(keypoints, audio_path, out_dir, speaker, fps=fps,
@@ -87,6 +98,27 @@ def import_(ctx, keypoints, audio_path, out_dir, speaker, fps, overwrite):
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']}; "
               f"dropped {summary['dropped_frames']} of {summary['frames']} frames as outliers")
+
+
+def _found(c: dict) -> str:
+    return (f"body {100 * c['body']:.0f}%, face {100 * c['face']:.0f}%, both hands "
+            f"{100 * c['both_hands']:.0f}% (left {100 * c['left_hand']:.0f}%, right "
+            f"{100 * c['right_hand']:.0f}%)")
+
+
+def _import_videos(ctx, videos, out_dir, speaker, overwrite):
+    from gesturegen.data.video_import import import_videos
+
+    summary = import_videos(videos, out_dir, speaker, overwrite=overwrite,
+                            progress=not _quiet(ctx))
+    for v in summary["videos"]:
+        _say(ctx, f"{v['video']}: {v['frames']} frames, found: {_found(v['coverage'])}")
+    for reason in summary["skipped"]:
+        _say(ctx, f"skipped: {reason}")
+    split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
+    _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']}; "
+              f"dropped {summary['dropped_frames']} of {summary['frames']} frames (a point "
+              f"missing or a tracking jump); found in all: {_found(summary['coverage'])}")
 
 
 @dataset.command()

@@ -31,11 +31,13 @@ def pose(ctx, video, output, fps, restart):
     from gesturegen.writers import output_format, write_keypoints
 
     fmt = output_format(output)  # a bad extension fails before minutes of tracking
-    quiet = (ctx.find_root().obj or {}).get("quiet", False)
+    opts = ctx.find_root().obj or {}
+    quiet = opts.get("quiet", False)
     partial = partial_path(output)
     if restart and partial.exists():
         partial.unlink()
-    kp, meta = track_video(video, fps=fps, partial=partial, progress=not quiet)
+    kp, meta = track_video(video, fps=fps, partial=partial, progress=not quiet,
+                           verbose=opts.get("verbose", False))
     write_keypoints(output, kp, meta)
     if not quiet:
         c = coverage(kp)

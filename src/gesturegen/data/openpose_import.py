@@ -146,28 +146,16 @@ def split_clips(usable: np.ndarray) -> list[tuple[str, int]]:
     return out
 
 
-def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None = None,
-                     overwrite: bool = False) -> dict:
-    """Build `<out_dir>/<speaker>/` from an OpenPose folder and the recording's audio/video."""
-    from gesturegen.data.generate import check_target, finish_dataset
-    from gesturegen.writers import read_keypoints
-
-    if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
-        raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
-    kp_path = Path(keypoints)
-    if not kp_path.is_dir():
-        raise ValueError(f"{kp_path}: expected an OpenPose output folder of *_keypoints.json")
-    kp, _ = read_keypoints(kp_path)
-    wave, video_fps = load_recording_audio(audio)
+def prepare_recording(kp: np.ndarray, fps: float, wave: np.ndarray, name) -> dict:
+    """Check one recording, bring it to 15 fps, fill short gaps, drop outliers, cut clips."""
     audio_s = wave.size / SAMPLE_RATE
-    fps = _pick_fps(len(kp), audio_s, fps, video_fps, kp_path)
     kp_s = len(kp) / fps
     if abs(kp_s - audio_s) > MAX_DURATION_DIFF:
-        raise ValueError(f"{kp_path}: keypoints last {kp_s:.1f} s at {fps:g} fps but {audio} "
+        raise ValueError(f"{name}: keypoints last {kp_s:.1f} s at {fps:g} fps but its audio "
                          f"lasts {audio_s:.1f} s; check --fps or that they are one recording")
     person = _valid(kp)[:, [1, 2, 5]].all(1)
     if person.mean() < MIN_PERSON:
-        raise ValueError(f"{kp_path}: no person (neck and shoulders) in "
+        raise ValueError(f"{name}: no person (neck and shoulders) in "
                          f"{100 * (1 - person.mean()):.0f}% of the frames; need one in at "
                          f"least {100 * MIN_PERSON:.0f}%")
     n_out = int(min(kp_s, audio_s) * FPS)
@@ -175,25 +163,67 @@ def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None 
     drop = outlier_frames(kp15)
     clips = split_clips(~drop)
     if not any(s == "train" for s, _ in clips):
-        raise ValueError(f"{kp_path}: too little usable footage for a training clip: need "
+        raise ValueError(f"{name}: too little usable footage for a training clip: need "
                          f"{CLIP_FRAMES} clean consecutive frames (4.3 s) besides the "
-                         f"{2 * CLIP_FRAMES}+ frames at the end kept for dev and test")
-    speaker_dir = Path(out_dir) / speaker
-    check_target(speaker_dir, overwrite)
-    pose = channels_first(kp15)
+                         f"{2 * CLIP_FRAMES}+ frames at the end kept for dev and test"
+                         f"{_missing_note(kp15)}")
+    return {"kp15": kp15, "drop": drop, "clips": clips, "wave": wave, "frames": n_out}
+
+
+def _missing_note(kp15: np.ndarray) -> str:
+    """Which upper-body parts were missing most, for the too-little-footage error."""
+    parts = {"wrists": [4, 7], "face": list(range(25, 95)), "left hand": list(range(95, 116)),
+             "right hand": list(range(116, 137))}
+    lost = {k: float((~_valid(kp15)[:, v]).any(1).mean()) for k, v in parts.items()}
+    worst = [f"{k} in {100 * v:.0f}%" for k, v in lost.items() if v > 0.2]
+    return ("; a clip needs every upper-body point, but these were missing: "
+            + ", ".join(worst) + " of the frames") if worst else ""
+
+
+def write_recording(speaker_dir: Path, speaker: str, rec: dict, prefix: str,
+                    interval_id: str, video_fn: str) -> list[dict]:
+    """Write one prepared recording's clips; their processed_137.csv rows."""
+    pose = channels_first(rec["kp15"])
+    wave = rec["wave"]
     rows = []
-    for split, start in clips:
+    for split, start in rec["clips"]:
         a0 = round(start * SAMPLE_RATE / FPS)
         piece = wave[a0:a0 + CLIP_SAMPLES]
         piece = np.pad(piece, (0, CLIP_SAMPLES - piece.size))
-        pose_fn = f"clips/{speaker}-{start:06d}.npz"
+        pose_fn = f"clips/{speaker}-{prefix}{start:06d}.npz"
         sdt.write_clip(speaker_dir / pose_fn, pose[start:start + CLIP_FRAMES], piece)
         rows.append({"dataset": split, "start": start, "end": start + CLIP_FRAMES,
-                     "interval_id": kp_path.name, "pose_fn": pose_fn, "audio_fn": pose_fn,
-                     "video_fn": Path(audio).name, "speaker": speaker})
+                     "interval_id": interval_id, "pose_fn": pose_fn, "audio_fn": pose_fn,
+                     "video_fn": video_fn, "speaker": speaker})
+    return rows
+
+
+def check_speaker(speaker: str) -> None:
+    if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
+        raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
+
+
+def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None = None,
+                     overwrite: bool = False) -> dict:
+    """Build `<out_dir>/<speaker>/` from an OpenPose folder and the recording's audio/video."""
+    from gesturegen.data.generate import check_target, finish_dataset
+    from gesturegen.writers import read_keypoints
+
+    check_speaker(speaker)
+    kp_path = Path(keypoints)
+    if not kp_path.is_dir():
+        raise ValueError(f"{kp_path}: expected an OpenPose output folder of *_keypoints.json")
+    kp, _ = read_keypoints(kp_path)
+    wave, video_fps = load_recording_audio(audio)
+    fps = _pick_fps(len(kp), wave.size / SAMPLE_RATE, fps, video_fps, kp_path)
+    rec = prepare_recording(kp, fps, wave, kp_path)
+    speaker_dir = Path(out_dir) / speaker
+    check_target(speaker_dir, overwrite)
+    rows = write_recording(speaker_dir, speaker, rec, "", kp_path.name, Path(audio).name)
+    dropped = int(rec["drop"].sum())
     summary = finish_dataset(speaker_dir, rows, {
         "generator": "gesturegen dataset import", "keypoints": kp_path.name,
-        "audio": Path(audio).name, "source_fps": fps, "frames": n_out,
-        "dropped_frames": int(drop.sum())}, styles=False)
-    summary.update(frames=n_out, dropped_frames=int(drop.sum()))
+        "audio": Path(audio).name, "source_fps": fps, "frames": rec["frames"],
+        "dropped_frames": dropped}, styles=False)
+    summary.update(frames=rec["frames"], dropped_frames=dropped)
     return summary

@@ -35,21 +35,25 @@ def import_mediapipe():
 
 @contextlib.contextmanager
 def _native_stderr_muted(muted: bool = True):
-    """Silence fd 2 while mediapipe's C++ side prints its page of start-up warnings."""
-    if not muted:
-        yield
-        return
+    """Point fd 2 at /dev/null, where mediapipe's C++ side logs its page of start-up warnings
+    (from its own threads, at any time); yield a stream to the real stderr for our progress."""
     import sys
 
+    if not muted:
+        yield sys.stderr
+        return
     sys.stderr.flush()
     saved = os.dup(2)
+    real = os.fdopen(os.dup(saved), "w", buffering=1)
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 2)
-            yield
+            yield real
     finally:
+        real.flush()
         os.dup2(saved, 2)
         os.close(saved)
+        real.close()
 
 
 def _array(landmarks, with_visibility: bool = False):
@@ -144,20 +148,21 @@ def _save_partial(partial: Path, ident: dict, raw, next_source: int, canvas) -> 
                  next_source=np.int64(next_source), canvas=np.asarray(canvas, np.int64))
 
 
-def _progress(total: int, initial: int, enabled: bool, name: str):
+def _progress(total: int, initial: int, enabled: bool, name: str, stream):
     from tqdm import tqdm  # progress bars only when shown
 
     return tqdm(total=total or None, initial=initial, unit="frame", desc=f"pose {name}",
-                disable=not enabled, dynamic_ncols=True)
+                disable=not enabled, dynamic_ncols=True, file=stream)
 
 
 def track_video(video, fps: float = 15.0, partial=None, progress: bool = False,
-                tracker=None) -> tuple[np.ndarray, dict]:
+                tracker=None, verbose: bool = False) -> tuple[np.ndarray, dict]:
     """(F, 137, 3) smoothed keypoints of a video at `fps`, F = floor(duration x fps); meta.
 
     Only the video frames nearest to each output time go through Holistic. With `partial`
-    (a file path), raw keypoints are checkpointed every CHECKPOINT_FRAMES frames and a run
-    that stopped resumes there; the file is removed when the track is done.
+    (a file path), raw keypoints are checkpointed every CHECKPOINT_FRAMES frames and when a
+    run stops on an exception (Ctrl-C included); a rerun resumes there, and the file is
+    removed when the track is done. mediapipe's native logging is shown only if `verbose`.
     """
     video = Path(video)
     cap, src_fps, count = open_video(video)
@@ -165,32 +170,14 @@ def track_video(video, fps: float = 15.0, partial=None, progress: bool = False,
     partial = Path(partial) if partial is not None else None
     state = _load_partial(partial, ident) if partial else None
     raw, next_src, canvas = (list(state[0]), state[1], state[2]) if state else ([], 0, None)
-    own = tracker is None
-    bar = _progress(int(count * fps / src_fps), len(raw), progress, video.name)
-    try:
-        tracker = tracker or HolisticTracker()
-        n_read = _skip(cap, next_src, video)
-        last_saved = len(raw)
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            i, n_read = n_read, n_read + 1
-            canvas = canvas or (frame.shape[1], frame.shape[0])
-            if source_frame(len(raw), src_fps, fps) > i:
-                continue
-            kp = tracker(frame)
-            while source_frame(len(raw), src_fps, fps) <= i:  # --fps above the video's repeats
-                raw.append(kp)
-                bar.update(1)
-            if partial and len(raw) - last_saved >= CHECKPOINT_FRAMES:
-                _save_partial(partial, ident, raw, n_read, canvas)
-                last_saved = len(raw)
-    finally:
-        bar.close()
-        cap.release()
-        if own and tracker is not None:
-            tracker.close()
+    with _native_stderr_muted(not verbose) as stream:
+        bar = _progress(int(count * fps / src_fps), len(raw), progress, video.name, stream)
+        try:
+            done = _run(cap, tracker, raw, next_src, canvas, (src_fps, fps), partial, ident, bar)
+        finally:
+            bar.close()
+            cap.release()
+    canvas, n_read = done
     n_out = int(np.floor(n_read * fps / src_fps + 1e-9))
     if n_out < 1 or not raw:
         raise ValueError(f"{video}: no frame could be decoded; the file may be damaged")
@@ -205,7 +192,41 @@ def track_video(video, fps: float = 15.0, partial=None, progress: bool = False,
     return kp, meta
 
 
-def _skip(cap, n: int, video: Path) -> int:
+def _run(cap, tracker, raw: list, done: int, canvas, rates, partial, ident, bar):
+    """Read on from source frame `done`, appending to `raw`; (canvas, source frames handled).
+
+    On any exception (Ctrl-C included) the work so far is checkpointed before it propagates.
+    """
+    src_fps, fps = rates
+    own = tracker is None
+    try:
+        tracker = tracker or HolisticTracker()
+        done = _skip(cap, done, ident["video"])
+        last_saved = len(raw)
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                return canvas, done
+            canvas = canvas or (frame.shape[1], frame.shape[0])
+            if source_frame(len(raw), src_fps, fps) <= done:
+                kp = tracker(frame)
+                while source_frame(len(raw), src_fps, fps) <= done:  # --fps above the video's
+                    raw.append(kp)
+                    bar.update(1)
+            done += 1  # only now is this frame's work in `raw`
+            if partial and len(raw) - last_saved >= CHECKPOINT_FRAMES:
+                _save_partial(partial, ident, raw, done, canvas)
+                last_saved = len(raw)
+    except BaseException:
+        if partial and raw:  # stopped: keep what was done for a rerun
+            _save_partial(partial, ident, raw, done, canvas)
+        raise
+    finally:
+        if own and tracker is not None:
+            tracker.close()
+
+
+def _skip(cap, n: int, video: str) -> int:
     """Step over the first n frames (a resumed run); grab() does not convert them."""
     for i in range(n):
         if not cap.grab():
