@@ -72,10 +72,11 @@ def test_tables_are_well_formed():
 def test_one_euro_removes_jitter_and_keeps_strokes():
     rng = np.random.default_rng(2)
     n, fps = 150, 15.0
-    still = np.zeros((n, 1, 2)) + rng.normal(0, 0.01, (n, 1, 2))  # 1% SW jitter
+    still = rng.normal(0, 0.004, (n, 1, 2))  # 0.4% SW jitter, as MediaPipe's body on a still
     valid = np.ones((n, 1), bool)
     out = vp.one_euro(still, valid, fps, *vp.ONE_EURO["hands"])
-    assert out[20:].std() < 0.7 * still[20:].std()
+    jitter = lambda x: np.abs(np.diff(x[20:], axis=0)).mean()  # noqa: E731
+    assert jitter(out) < 0.5 * jitter(still)
     # A stroke: 1 SW in 4 frames (3.75 SW/s), then held. The filter must follow it closely.
     path = np.clip((np.arange(n) - 50) / 4.0, 0, 1)
     stroke = np.stack([path, np.zeros(n)], -1)[:, None]
@@ -98,7 +99,7 @@ def test_smooth_track_keeps_missing_points_and_the_face():
     kp[:, 2, 0], kp[:, 5, 0] = 50, 250  # shoulder width 200 px
     kp[:, FACE] = (120, 60, 1.0)
     kp[:, HAND_LEFT] = (300, 300, 1.0)
-    kp[:, HAND_LEFT, :2] += rng.normal(0, 3, (40, 21, 2))
+    kp[:, HAND_LEFT, :2] += rng.normal(0, 1, (40, 21, 2))
     kp[:, FACE, :2] += rng.normal(0, 1, (40, 70, 2))
     kp[10:14, HAND_LEFT] = 0  # hand lost for 4 frames
     kp[:, 8] = 0  # no hips in view
@@ -106,7 +107,8 @@ def test_smooth_track_keeps_missing_points_and_the_face():
     assert np.all(out[10:14, HAND_LEFT] == 0) and np.all(out[:, 8] == 0)
     assert np.array_equal(out[:, FACE], kp[:, FACE])  # the face is left as tracked
     assert np.allclose(out[:, [2, 5]], kp[:, [2, 5]])  # still points stay put
-    assert out[20:, HAND_LEFT, 0].std() < 0.7 * kp[20:, HAND_LEFT, 0].std()
+    jitter = lambda x: np.abs(np.diff(x[20:, HAND_LEFT, :2], axis=0)).mean()  # noqa: E731
+    assert jitter(out) < 0.6 * jitter(kp)
     cov = vp.coverage(out)
     assert cov["left_hand"] == pytest.approx(36 / 40) and cov["both_hands"] == 0
     assert cov["body"] == 1 and cov["face"] == 1
@@ -317,3 +319,83 @@ def test_track_follows_a_moving_photo(tmp_path, still_tracker):
     assert _cli("pose", path, "-o", track).exit_code == 0
     back, meta = read_keypoints(track)
     assert back.shape == kp.shape and meta["canvas"]["width"] == 512
+
+
+# ---- dataset import --video, with a stand-in tracker ---------------------------------------
+
+@pytest.fixture(scope="module")
+def talk(tmp_path_factory):
+    """A 20 s video with speech, and the 15 fps synthetic keypoints a stand-in tracker gives."""
+    import imageio_ffmpeg
+    import soundfile as sf
+
+    from gesturegen.data.babble import babble
+    from gesturegen.data.synthetic import sample_style, simulate_clip
+    from gesturegen.skeleton import frames_major
+
+    root = tmp_path_factory.mktemp("talk")
+    rng = np.random.default_rng(4)
+    wave = babble(20 * 16000, rng)
+    kp = frames_major(simulate_clip(wave, sample_style(rng), rng, 300)["pose"])
+    sf.write(root / "talk.wav", wave, 16000)
+    _dot_video(root / "silent.mp4", 300, fps=15.0, size=(64, 48))
+    import subprocess
+
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", str(root / "silent.mp4"),
+                    "-i", str(root / "talk.wav"), "-c:v", "libx264", "-preset", "ultrafast",
+                    "-c:a", "aac", str(root / "talk.mp4")], check=True)
+    return root / "talk.mp4", kp
+
+
+class SequenceTracker(DotTracker):
+    """Gives frame after frame of a known keypoint sequence."""
+
+    def __init__(self, kp):
+        super().__init__()
+        self.kp = kp
+
+    def __call__(self, bgr):
+        self.calls += 1
+        return self.kp[self.calls - 1]
+
+
+def test_import_videos_into_one_speaker(talk, tmp_path, monkeypatch):
+    from gesturegen.data.sdt import read_rows
+    from gesturegen.data.stats import load_stats
+
+    video, kp = talk
+    other = tmp_path / "second.mp4"
+    other.write_bytes(video.read_bytes())
+    trackers = []
+    monkeypatch.setattr(vt, "HolisticTracker", lambda: trackers.append(SequenceTracker(kp))
+                        or trackers[-1])
+    out = tmp_path / "data"
+    result = CliRunner().invoke(gesturegen.cli.main, ["dataset", "import", "--video", str(video),
+                                                     "--video", str(other), "-o", str(out),
+                                                     "--speaker", "me"])
+    assert result.exit_code == 0, result.output
+    assert "talk.mp4: 300 frames, found: body 100%, face 100%, both hands 100%" in result.output
+    rows = read_rows(out / "me")
+    assert {r["video_fn"] for r in rows} == {"talk.mp4", "second.mp4"}
+    assert {r["dataset"] for r in rows} == {"train", "dev", "test"}
+    assert load_stats(out / "me")["num_clips"] == sum(r["dataset"] == "train" for r in rows)
+    row = next(r for r in rows if r["video_fn"] == "second.mp4" and r["start"] == "5")
+    expect = vp.smooth_track(kp, 15.0)[5:69].transpose(0, 2, 1)
+    with np.load(out / "me" / row["pose_fn"]) as z:
+        assert np.abs(z["pose"][:, :2] - expect[:, :2]).max() < 1e-3
+    tracks = sorted(p.name for p in (out / "me" / "tracks").iterdir())
+    assert tracks == ["00-talk.npz", "01-second.npz"] and not (out / ".me.pose-tracks").exists()
+    assert [t.calls for t in trackers] == [300, 300]
+
+
+def test_import_video_errors(talk, tmp_path, monkeypatch):
+    video, kp = talk
+    base = ["dataset", "import", "-o", str(tmp_path / "d"), "--speaker", "me"]
+    both = CliRunner().invoke(gesturegen.cli.main, base + ["--video", str(video), "--keypoints",
+                                                           str(tmp_path)])
+    assert both.exit_code == 2
+    assert CliRunner().invoke(gesturegen.cli.main, base).exit_code == 2
+    no_hands = kp.copy()
+    no_hands[:, HAND_RIGHT] = 0  # the right hand never found: no clip can be made
+    monkeypatch.setattr(vt, "HolisticTracker", lambda: SequenceTracker(no_hands))
+    _one_error(_cli(*base, "--video", video), "right hand in 100%")

@@ -84,15 +84,18 @@ FOUND_CONFIDENCE = 1.0  # Holistic scores no face or hand landmark; a found part
 # One Euro filter (Casiez, Roussel and Vogel, CHI 2012): a low-pass whose cutoff rises with
 # the point's speed, so a still arm loses its jitter while a fast stroke passes with almost
 # no lag, which a fixed moving average cannot do. Speeds are in shoulder widths (SW) per
-# second, so the filter does not depend on the video's size. Measured on a packaged portrait
-# (a video of it with pixel noise, and one moving 0.6 SW/s): the body's raw jitter of 1.98
-# px/frame falls to 0.92 while the error against the known motion grows from 9.5 to 10.1 px.
-# Holistic's own pose filter (smooth_landmarks) is off: it lagged to 14.8 px on the same
-# motion. The face mesh is left as tracked: its jitter was 0.46 px/frame, below what any
-# filter would cost in lag (2.7 -> 5.9 px at best), and the lips must keep their syllables.
+# second, so the filter does not depend on the video's size. Measured at 15 fps: on a video
+# of a packaged portrait with pixel noise the body's jitter falls from 1.98 to 1.06 px/frame;
+# on the same portrait moving at 0.6 SW/s the error against the known motion stays 9.3 px
+# (9.5 unfiltered); on synthetic gestures (strokes up to 48 px/frame at SW 280 px) the wrists
+# move 2.0 px on average from the input, 7.6 px at most. The derivative cutoff of 4 Hz (not
+# the paper's 1 Hz) lets the cutoff rise within a frame of a stroke's start (19 px lag at 1 Hz).
+# Holistic's own pose filter (smooth_landmarks) is off: it lagged to 14.8 px on that motion.
+# The face mesh is left as tracked: its jitter was 0.46 px/frame, and filtering it cost more
+# (error 2.7 -> 4.0 px) than it saved; the lips must keep every syllable.
 ONE_EURO = {  # part: (min_cutoff Hz, beta per SW/s, derivative cutoff Hz)
-    "body": (1.0, 20.0, 1.0),
-    "hands": (1.0, 20.0, 1.0),
+    "body": (1.0, 20.0, 4.0),
+    "hands": (1.0, 20.0, 4.0),
 }
 _SMOOTHED_PARTS = {"body": [BODY], "hands": [HAND_LEFT, HAND_RIGHT]}
 
