@@ -1,6 +1,7 @@
 """`gesturegen pose`: the Holistic -> OpenPose 137 mapping, smoothing, resume, and real photos."""
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -16,6 +17,8 @@ from gesturegen.skeleton import FACE, HAND_LEFT, HAND_RIGHT
 from gesturegen.writers import read_keypoints
 
 W, H = 640, 480
+# CI's pose venv sets this: there a missing mediapipe or photo is a failure, not a skip.
+REQUIRED = os.environ.get("GESTUREGEN_POSE_TESTS") == "required"
 
 
 def _pose33(rng):
@@ -216,7 +219,8 @@ def _photo(name):
     package, parts, crop = PHOTOS[name]
     path = _package_file(package, *parts)
     if path is None:
-        pytest.skip(f"{package} is not installed (its photo {parts[-1]} is used)")
+        reason = f"{package} is not installed (its photo {parts[-1]} is used)"
+        pytest.fail(reason) if REQUIRED else pytest.skip(reason)
     image = cv2.imread(str(path))
     assert image is not None, path
     if crop is not None:
@@ -225,7 +229,8 @@ def _photo(name):
     return image
 
 
-needs_mediapipe = pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None,
+needs_mediapipe = pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None
+                                     and not REQUIRED,
                                      reason="mediapipe not installed (see the README)")
 
 

@@ -12,8 +12,8 @@ import numpy as np
 from gesturegen.data.video_pose import holistic_to_openpose, smooth_track
 
 MEDIAPIPE_VERSION = "0.10.21"  # the last release with mp.solutions and its models in the wheel
-LEAN_INSTALL = (f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} && pip install absl-py "
-                "attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib 'numpy<2'")
+LEAN_INSTALL = ("pip install 'numpy<2' absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' "
+                f"matplotlib && pip install --no-deps mediapipe=={MEDIAPIPE_VERSION}")
 MODEL_COMPLEXITY = 1  # 0 and 2 download their model at start and fail offline
 CHECKPOINT_FRAMES = 300  # output frames between checkpoints (20 s of video at 15 fps)
 PARTIAL_VERSION = 1
@@ -28,7 +28,8 @@ def import_mediapipe():
     except (ImportError, AttributeError) as e:
         raise RuntimeError(
             f"pose extraction needs mediapipe {MEDIAPIPE_VERSION} ({e}); it needs numpy < 2, so "
-            f"install it in a separate virtual environment with gesturegen, the lean way: "
+            f"install it with gesturegen in a virtual environment of its own, the lean way (see "
+            f"the README): "
             f"{LEAN_INSTALL}") from e
     return holistic
 
@@ -170,13 +171,20 @@ def track_video(video, fps: float = 15.0, partial=None, progress: bool = False,
     partial = Path(partial) if partial is not None else None
     state = _load_partial(partial, ident) if partial else None
     raw, next_src, canvas = (list(state[0]), state[1], state[2]) if state else ([], 0, None)
+    own = tracker is None
     with _native_stderr_muted(not verbose) as stream:
-        bar = _progress(int(count * fps / src_fps), len(raw), progress, video.name, stream)
         try:
-            done = _run(cap, tracker, raw, next_src, canvas, (src_fps, fps), partial, ident, bar)
+            tracker = tracker or HolisticTracker()  # without mediapipe, fails before the bar
+            bar = _progress(int(count * fps / src_fps), len(raw), progress, video.name, stream)
+            try:
+                done = _run(cap, tracker, raw, next_src, canvas, (src_fps, fps), partial, ident,
+                            bar)
+            finally:
+                bar.close()
         finally:
-            bar.close()
             cap.release()
+            if own and tracker is not None:
+                tracker.close()
     canvas, n_read = done
     n_out = int(np.floor(n_read * fps / src_fps + 1e-9))
     if n_out < 1 or not raw:
@@ -198,9 +206,7 @@ def _run(cap, tracker, raw: list, done: int, canvas, rates, partial, ident, bar)
     On any exception (Ctrl-C included) the work so far is checkpointed before it propagates.
     """
     src_fps, fps = rates
-    own = tracker is None
     try:
-        tracker = tracker or HolisticTracker()
         done = _skip(cap, done, ident["video"])
         last_saved = len(raw)
         while True:
@@ -221,9 +227,6 @@ def _run(cap, tracker, raw: list, done: int, canvas, rates, partial, ident, bar)
         if partial and raw:  # stopped: keep what was done for a rerun
             _save_partial(partial, ident, raw, done, canvas)
         raise
-    finally:
-        if own and tracker is not None:
-            tracker.close()
 
 
 def _skip(cap, n: int, video: str) -> int:
