@@ -1,24 +1,23 @@
-"""MediaPipe Holistic landmarks to OpenPose 137 keypoints: the index mapping and jitter smoothing.
-
-Holistic (mediapipe 0.10.21, ``mp.solutions.holistic``) gives, per frame and normalised to
-the image (x / width, y / height):
-
-- pose: 33 landmarks with a visibility score (BlazePose topology; "left" is the person's left);
-- face: 478 face-mesh landmarks with ``refine_face_landmarks=True`` (468..472 the iris of the
-  person's right eye, 468 its centre; 473..477 the left iris, 473 its centre);
-- left and right hand: 21 landmarks each, the hand of the person's left and right (Holistic
-  crops each hand from the pose's wrist of that side, so its sides are the person's, like
-  OpenPose's "hand_left" = the person's left hand, beside BODY_25 7 "LWrist").
-
-The 137 points are BODY_25 (0..24), face 70 (25..94), left hand 21 (95..115) and right hand
-21 (116..136), in pixels, with c = 0 and x = y = 0 for a missing point, as OpenPose writes.
-"""
+"""MediaPipe Holistic landmarks to OpenPose 137 keypoints: index mapping, jitter smoothing."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from gesturegen.skeleton import BODY, FACE, HAND_LEFT, HAND_RIGHT, NUM_KEYPOINTS
+
+# Holistic (mediapipe 0.10.21, ``mp.solutions.holistic``) gives, per frame and normalised to
+# the image (x / width, y / height):
+#
+# - pose: 33 landmarks with a visibility score (BlazePose topology; "left" is the person's left);
+# - face: 478 face-mesh landmarks with ``refine_face_landmarks=True`` (468..472 the iris of the
+#   person's right eye, 468 its centre; 473..477 the left iris, 473 its centre);
+# - left and right hand: 21 landmarks each, the hand of the person's left and right (Holistic
+#   crops each hand from the pose's wrist of that side, so its sides are the person's, like
+#   OpenPose's "hand_left" = the person's left hand, beside BODY_25 7 "LWrist").
+#
+# The 137 points are BODY_25 (0..24), face 70 (25..94), left hand 21 (95..115) and right hand
+# 21 (116..136), in pixels, with c = 0 and x = y = 0 for a missing point, as OpenPose writes.
 
 # ---- BODY_25 from the 33 BlazePose landmarks ----------------------------------------------
 # BODY_25 index: BlazePose index. BlazePose names in the comments (its sides are the person's).

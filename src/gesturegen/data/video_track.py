@@ -28,9 +28,8 @@ def import_mediapipe():
     except (ImportError, AttributeError) as e:
         raise RuntimeError(
             f"pose extraction needs mediapipe {MEDIAPIPE_VERSION} ({e}); it needs numpy < 2, so "
-            f"install it with gesturegen in a virtual environment of its own, the lean way (see "
-            f"the README): "
-            f"{LEAN_INSTALL}") from e
+            f"install it with gesturegen in a virtual environment of its own, the lean way "
+            f"(see the README): {LEAN_INSTALL}") from e
     return holistic
 
 
