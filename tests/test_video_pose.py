@@ -360,8 +360,10 @@ class SequenceTracker(DotTracker):
         self.kp = kp
 
     def __call__(self, bgr):
+        if self.stop_after is not None and self.calls >= self.stop_after:
+            raise KeyboardInterrupt
         self.calls += 1
-        return self.kp[self.calls - 1]
+        return self.kp[self.calls - 1]  # (a resumed run starts again at the sequence's start)
 
 
 def test_import_videos_into_one_speaker(talk, tmp_path, monkeypatch):
@@ -404,3 +406,28 @@ def test_import_video_errors(talk, tmp_path, monkeypatch):
     no_hands[:, HAND_RIGHT] = 0  # the right hand never found: no clip can be made
     monkeypatch.setattr(vt, "HolisticTracker", lambda: SequenceTracker(no_hands))
     _one_error(_cli(*base, "--video", video), "right hand in 100%")
+
+
+def test_import_videos_resumes_after_a_stop(talk, tmp_path, monkeypatch):
+    from gesturegen.data.video_import import import_videos
+
+    video, kp = talk
+    other = tmp_path / "second.mp4"
+    other.write_bytes(video.read_bytes())
+    trackers = []
+
+    def make(stop_after=None):
+        t = SequenceTracker(kp)
+        t.stop_after = stop_after
+        trackers.append(t)
+        return t
+
+    stops = iter([None, 100])  # the first video tracks through, the second stops at 100
+    monkeypatch.setattr(vt, "HolisticTracker", lambda: make(next(stops, None)))
+    with pytest.raises(KeyboardInterrupt):
+        import_videos([video, other], tmp_path / "d", "me")
+    assert not (tmp_path / "d" / "me").exists()  # nothing written into the speaker yet
+    trackers.clear()
+    summary = import_videos([video, other], tmp_path / "d", "me")
+    assert [t.calls for t in trackers] == [200]  # first video from the cache, second resumed
+    assert summary["clips"] > 0 and summary["coverage"]["both_hands"] == 1.0
