@@ -114,7 +114,7 @@ def _import_videos(ctx, videos, out_dir, speaker, overwrite):
     for v in summary["videos"]:
         _say(ctx, f"{v['video']}: {v['frames']} frames, found: {_found(v['coverage'])}")
     for reason in summary["skipped"]:
-        _say(ctx, f"skipped: {reason}")
+        click.echo(f"warning: skipped {reason}", err=True)  # shown even with -q
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     _say(ctx, f"wrote {summary['clips']} clips ({split}) to {summary['speaker_dir']}; "
               f"dropped {summary['dropped_frames']} of {summary['frames']} frames (a point "
