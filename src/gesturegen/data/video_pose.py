@@ -54,9 +54,11 @@ VISIBILITY_MIN = 0.5  # below it a pose landmark counts as missing (mediapipe's 
 
 # ---- face 70 from the 478-point face mesh -------------------------------------------------
 # The iBUG 300-W 68-point order OpenPose's face uses, each point taken from the face-mesh
-# vertex at that spot: the 468 -> 68 correspondence table published with the MediaPipe
-# community (the one quoted in mediapipe issue #1615 and its many copies). Sides are the
-# person's: "right" brow / eye is on the image's left in a frontal, unmirrored picture.
+# vertex at that spot: the 468 -> 68 correspondence that circulates among MediaPipe users
+# (asked for in mediapipe issues #1615, #3116 and #4490). The tests check its order on
+# packaged photos (brows over eyes over nose over mouth over chin, sides, pupils in their
+# eyes). Sides are the person's: the "right" eye is on the image's left in a frontal,
+# unmirrored picture.
 FACE68_FROM_MESH = np.array([
     162, 234, 93, 58, 172, 136, 149, 148, 152, 377, 378, 365, 397, 288, 323, 454, 389,  # 0-16 jaw
     71, 63, 105, 66, 107,            # 17-21 right eyebrow, outer to inner
