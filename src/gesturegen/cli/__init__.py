@@ -16,6 +16,7 @@ COMMANDS = {
     "batch": "gesturegen.cli.synth:batch",
     "render": "gesturegen.cli.render:render",
     "analyze": "gesturegen.cli.analyze:analyze",
+    "pose": "gesturegen.cli.pose:pose",
     "info": "gesturegen.cli.synth:info",
     "dataset": "gesturegen.cli.dataset:dataset",
     "train": "gesturegen.cli.train:train",
