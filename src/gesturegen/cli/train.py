@@ -1,10 +1,11 @@
-"""`gesturegen train`: train a recipe (vae, regression, sdt-bp, sdt-vae, frame-bp) into a run folder."""
+"""`gesturegen train`: train a recipe (SDT's, or a baseline of the paper) into a run folder."""
 
 from __future__ import annotations
 
 import click
 
-RECIPES = ["vae", "regression", "sdt-bp", "sdt-vae", "frame-bp"]  # mirrors train.runs.RECIPES
+RECIPES = ["vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body",
+           "moglow"]  # mirrors train.runs.RECIPES
 PRESETS = ["sdt", "small", "tiny"]
 
 
@@ -20,7 +21,8 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--steps", type=int, default=None, help="Steps to train (instead of --epochs).")
 @click.option("--batch-size", type=int, default=32, show_default=True,
               help="Global batch size, split over processes.")
-@click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate.")
+@click.option("--lr", type=float, default=None,
+              help="Adam learning rate [default: 1e-4; audio2body 1e-3, moglow 1.5e-3].")
 @click.option("--template-lr-scale", type=float, default=1.0, show_default=True,
               help="Learning-rate multiplier of the learned templates' own optimiser.")
 @click.option("--lr-schedule", type=click.Choice(["multistep", "none"]), default="multistep",
@@ -35,6 +37,9 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--template-dim", type=int, default=32, show_default=True)
 @click.option("--vae", type=click.Path(file_okay=False), default=None,
               help="A `--recipe vae` run whose mu are the fixed templates (sdt-vae).")
+@click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
+              help="Weight of the Speech2Gesture motion discriminator (LSGAN) on an SDT "
+                   "generator recipe; 0 is off [default: 0.1 for s2g, else off].")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
               help="Continue this run folder from its last checkpoint.")
 @click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
@@ -48,7 +53,8 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
-          lr_schedule, device, seed, norm, global_pose, template_dim, vae, resume, precision,
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, resume,
+          precision,
           checkpoint_every, keep_checkpoints, threads, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
@@ -66,7 +72,8 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         recipe=recipe, data=data, out=out, preset=preset, epochs=epochs, steps=steps,
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
-        hierarchical=not global_pose, template_dim=template_dim, vae=vae, resume=resume,
+        hierarchical=not global_pose, template_dim=template_dim, vae=vae,
+        motion_gan=motion_gan, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, quiet=quiet)
     summary = run_training(options)

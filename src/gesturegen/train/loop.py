@@ -13,14 +13,18 @@ from torch.utils.data import DistributedSampler
 
 from gesturegen.train import data as tdata
 from gesturegen.train import runs
+from gesturegen.train.audio2body import Audio2BodyNet
+from gesturegen.train.discriminator import MotionGAN
 from gesturegen.train.models import num_parameters
+from gesturegen.train.moglow import MoGlowNet
 from gesturegen.train.recipes import GeneratorNet, VAENet
 from gesturegen.train.setup import (DEFAULT_EPOCHS, TrainOptions, check_new_run_dir, check_options,
                                     check_precision, init_distributed, model_norm,
-                                    options_for_resume, run_config)
+                                    options_for_resume, recipe_defaults, run_config)
 
 LR_DECAY = 0.1  # reference MultiStepLR gamma
 NOISE_SEED_OFFSET = 7919  # keeps the VAE's noise stream apart from the init stream
+BASELINE_NETS = {"audio2body": Audio2BodyNet.build, "moglow": MoGlowNet.build}
 
 
 class _Order:
@@ -77,16 +81,19 @@ def _build(o: TrainOptions, train_set):
     from gesturegen.train.models import build_generator, build_template_vae
 
     torch.manual_seed(o.seed)  # same initial weights on every rank and every rerun
+    if o.recipe in BASELINE_NETS:
+        net = BASELINE_NETS[o.recipe](o.preset, train_set)
+        return net, net.model, None, None
     if o.recipe == "vae":
         vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim)
         return VAENet(vae), vae, None, None
-    kind = {"regression": None, "frame-bp": "frame"}.get(o.recipe, "clip")
+    kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
                           template=kind)
     fixed, vae, vae_cfg = (None, None, None)
     if o.recipe == "sdt-vae":
         fixed, vae, vae_cfg = _vae_templates(o, train_set)
-    net_kind = {"regression": "none", "sdt-bp": "bp", "frame-bp": "frame-bp",
+    net_kind = {"regression": "none", "s2g": "none", "sdt-bp": "bp", "frame-bp": "frame-bp",
                 "sdt-vae": "vae"}[o.recipe]
     return GeneratorNet(gen, len(train_set), net_kind, fixed), gen, vae, vae_cfg
 
@@ -99,10 +106,12 @@ def _optimizers(net, o: TrainOptions) -> dict:
     return opts
 
 
-def _state(net, optimizers, noise, vae) -> dict:
+def _state(net, optimizers, noise, vae, gan=None) -> dict:
     state = {"model": net.model.state_dict(),
              "optimizers": {k: v.state_dict() for k, v in optimizers.items()},
              "rng": {"noise": noise.get_state(), "torch": torch.get_rng_state()}}
+    if gan is not None:
+        state["discriminator"] = gan.state_dict()
     if net.templates is not None:
         state["templates"] = net.templates.detach().cpu().clone()
     if vae is not None:
@@ -110,8 +119,10 @@ def _state(net, optimizers, noise, vae) -> dict:
     return state
 
 
-def _restore(path, net, optimizers, noise) -> int:
+def _restore(path, net, optimizers, noise, gan=None) -> int:
     state = runs.load_checkpoint(path)
+    if gan is not None:
+        gan.load_state_dict(state["discriminator"])
     net.model.load_state_dict(state["model"])
     for k, opt in optimizers.items():
         opt.load_state_dict(state["optimizers"][k])
@@ -155,6 +166,7 @@ def _prepare(o: TrainOptions, dist):
     """Check everything and load the data: raises before any file is written."""
     if o.resume:
         o = options_for_resume(o)
+    o = recipe_defaults(o)
     check_options(o)
     if not o.resume:
         check_new_run_dir(o.out)
@@ -187,6 +199,7 @@ class _Trainer:
         self.net, model, self.vae, vae_cfg = _build(o, self.train_set)
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
+        self.gan = MotionGAN(o.preset, o.motion_gan, o.lr, self.device) if o.motion_gan else None
         self.noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
         self.order = _Order(len(self.train_set), per_rank, o.seed, dist.rank, dist.world)
         self.total = o.steps or (o.epochs or DEFAULT_EPOCHS) * self.order.per_epoch
@@ -194,7 +207,7 @@ class _Trainer:
         self.step = 0
         if o.resume:
             self.step = _restore(runs.last_checkpoint(o.resume), self.net, self.optimizers,
-                                 self.noise)
+                                 self.noise, self.gan)
         elif dist.main:
             config = run_config(o, stats, self.train_set, self.val_set, model,
                                 num_parameters(model), vae_cfg)
@@ -219,6 +232,7 @@ class _Trainer:
         """One optimisation step on the batch the order assigns to this step."""
         o, idx = self.o, self.order.batch_at(self.step)
         factor = _lr_factor(self.step, self.total, self.order.per_epoch, o)
+        factor *= getattr(self.net, "warmup", lambda step, total: 1.0)(self.step, self.total)
         for name, opt in self.optimizers.items():
             base = o.lr * (o.template_lr_scale if name == "templates" else 1.0)
             for group in opt.param_groups:
@@ -230,11 +244,19 @@ class _Trainer:
         with self.autocast():
             out = self.wrapped(mel, gt, idx.to(self.device), eps)
         loss, losses = self.net.losses(out, gt)
+        if self.gan is not None:  # S2G: + weight * MSE(D(fake), 1) on the generator
+            adv = self.gan.generator_loss(out[0])
+            loss = loss + adv
+            losses.update(g_gan=adv, loss=loss)
         for opt in self.optimizers.values():
             opt.zero_grad(set_to_none=True)
         loss.backward()
+        if hasattr(self.net, "clip_gradients"):  # MoGlow clips, as StyleGestures
+            self.net.clip_gradients()
         for opt in self.optimizers.values():
             opt.step()
+        if self.gan is not None:  # then one D step on the same batch and the same fake
+            losses.update(self.gan.step(gt, out[0], factor))
         self.step += 1
         return _reduce(losses, self.dist), o.lr * factor
 
@@ -248,7 +270,8 @@ class _Trainer:
             return
         if val_l1 is not None:
             self.log.write(step=self.step, val_l1=val_l1)
-        runs.save_checkpoint(o.out, _state(net, self.optimizers, self.noise, self.vae), self.step)
+        runs.save_checkpoint(o.out, _state(net, self.optimizers, self.noise, self.vae, self.gan),
+                             self.step)
         _prune(o.out, o.keep_checkpoints)
         if net.templates is not None:
             runs.save_templates(o.out, net.templates.detach().float().cpu().numpy())

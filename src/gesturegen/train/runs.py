@@ -9,17 +9,20 @@ import re
 import numpy as np
 import torch
 
+from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
+from gesturegen.train.moglow import build_moglow
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
 RUN_VERSION = 1
 CKPT_FORMAT = "gesturegen-checkpoint"
+BASELINE_KINDS = {"audio2body": build_audio2body, "moglow": build_moglow}  # model.kind -> builder
 CKPT_RE = re.compile(r"^step_(\d{7,})\.pt$")
-RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp")
+RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body", "moglow")
 # How each recipe conditions the generator: runtime template kind and generator input kind.
 TEMPLATE_KIND = {"vae": "vae", "regression": "none", "sdt-bp": "bp", "sdt-vae": "vae",
-                 "frame-bp": "frame-bp"}
+                 "frame-bp": "frame-bp", "s2g": "none", "audio2body": "none", "moglow": "none"}
 
 
 def config_path(run_dir) -> str:
@@ -52,6 +55,8 @@ def write_json(path, obj) -> None:
 def build_model(config: dict):
     """The module a run trains (generator or VAE), freshly initialised from its config."""
     m = config["model"]
+    if m["kind"] in BASELINE_KINDS:
+        return BASELINE_KINDS[m["kind"]](m["preset"])
     if m["kind"] == "vae":
         return build_template_vae(m["preset"], norm=m["norm"], code_dim=m["template_dim"])
     template = {"none": None, "frame-bp": "frame"}.get(config["template"]["kind"], "clip")

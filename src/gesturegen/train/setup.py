@@ -13,6 +13,9 @@ from gesturegen.train.models import NORMS, PRESETS
 
 DEFAULT_EPOCHS = 100  # reference TRAIN.NUM_EPOCHS
 DEFAULT_LR = 1e-4  # reference TRAIN.LR (Adam, no weight decay)
+RECIPE_LR = {"audio2body": 1e-3,  # Audio2BodyDynamics --lr
+             "moglow": 1.5e-3}  # StyleGestures' Adam LR (peak, after the warm-up)
+GAN_RECIPES = ("regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g")  # take --motion-gan
 DEFAULT_BATCH = 32  # reference TRAIN.BATCH_SIZE (global, split over processes)
 KEEP_CHECKPOINTS = 5  # step files kept besides last.pt (0 keeps all)
 
@@ -28,7 +31,7 @@ class TrainOptions:
     epochs: int | None = None
     steps: int | None = None
     batch_size: int = DEFAULT_BATCH
-    lr: float = DEFAULT_LR
+    lr: float | None = None  # None: the recipe's (RECIPE_LR, else DEFAULT_LR)
     template_lr_scale: float = 1.0  # reference CLIP_CODE.LR_SCALING
     lr_schedule: str = "multistep"  # 'multistep' (reference MultiStepLR) | 'none'
     device: str = "auto"
@@ -37,6 +40,7 @@ class TrainOptions:
     hierarchical: bool = True
     template_dim: int = 32
     vae: str | None = None
+    motion_gan: float | None = None  # weight of the S2G motion discriminator; None: s2g 0.1, else off
     resume: str | None = None
     precision: str = "fp32"
     checkpoint_every: int | None = None  # steps; None = every epoch
@@ -44,6 +48,19 @@ class TrainOptions:
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     quiet: bool = False
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
+
+
+def recipe_defaults(o: TrainOptions) -> TrainOptions:
+    """Fill the options a recipe decides (None = "the recipe's"); s2g is global-pose."""
+    if o.lr is None:
+        o.lr = RECIPE_LR.get(o.recipe, DEFAULT_LR)
+    if o.motion_gan is None:
+        from gesturegen.train.discriminator import LAMBDA_GAN
+
+        o.motion_gan = LAMBDA_GAN if o.recipe == "s2g" else 0.0
+    if o.recipe == "s2g":
+        o.hierarchical = False  # the reference's voice2pose_s2g.yaml: HIERARCHICAL_POSE False
+    return o
 
 
 def check_options(o: TrainOptions) -> None:
@@ -66,6 +83,11 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"unknown precision {o.precision!r}; use fp32 or bf16")
     if o.lr_schedule not in ("multistep", "none"):
         raise ValueError(f"unknown LR schedule {o.lr_schedule!r}; use multistep or none")
+    if o.motion_gan is not None and o.motion_gan < 0:
+        raise ValueError(f"--motion-gan must be 0 (off) or a positive weight, got {o.motion_gan}")
+    if o.motion_gan and o.recipe not in GAN_RECIPES:
+        raise ValueError(f"--motion-gan goes with the SDT generator recipes "
+                         f"({', '.join(GAN_RECIPES)}), not {o.recipe}")
     if o.recipe == "sdt-vae" and not o.vae:
         raise ValueError("recipe sdt-vae needs --vae RUN, a run of `--recipe vae`")
     if o.vae and o.recipe != "sdt-vae":
@@ -108,7 +130,12 @@ def options_for_resume(o: TrainOptions) -> TrainOptions:
 
 
 def model_norm(o: TrainOptions) -> str:
-    return o.norm or ("BN" if o.recipe == "vae" else "IN*")
+    return o.norm or ("BN" if o.recipe in ("vae", "s2g") else "IN*")
+
+
+def model_kind(recipe: str) -> str:
+    """The `model.kind` of config.json: which module the run's weights belong to."""
+    return recipe if recipe in ("vae", "audio2body", "moglow") else "generator"
 
 
 def run_config(o: TrainOptions, stats, train_set, val_set, model, num_params, vae_cfg) -> dict:
@@ -122,7 +149,7 @@ def run_config(o: TrainOptions, stats, train_set, val_set, model, num_params, va
         "preset": o.preset, "norm": model_norm(o), "hierarchical": o.hierarchical,
         "template": {"kind": kind, "dim": o.template_dim if kind != "none" else 0,
                      "num": len(train_set) if kind != "none" else 0},
-        "model": {"kind": "vae" if o.recipe == "vae" else "generator", "preset": o.preset,
+        "model": {"kind": model_kind(o.recipe), "preset": o.preset,
                   "norm": model_norm(o), "template_dim": o.template_dim,
                   "num_parameters": num_params},
         "num_parameters": num_params,

@@ -1,0 +1,97 @@
+"""The Speech2Gesture motion discriminator: the s2g recipe and --motion-gan on SDT recipes."""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from click.testing import CliRunner  # noqa: E402
+
+import gesturegen.cli  # noqa: E402
+from gesturegen.train import load_run  # noqa: E402
+from gesturegen.train.discriminator import MotionDiscriminator, MotionGAN  # noqa: E402
+from gesturegen.train.loop import train  # noqa: E402
+from gesturegen.train.runs import read_metrics  # noqa: E402
+from gesturegen.train.setup import TrainOptions  # noqa: E402
+from test_train_fixtures import one_torch_thread, tiny_speaker  # noqa: E402,F401
+
+TINY = ["--preset", "tiny", "--batch-size", "4", "--quiet"]
+
+
+def cli(*args):
+    return CliRunner().invoke(gesturegen.cli.main, [str(a) for a in args])
+
+
+def _state(run):
+    return torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+
+
+def test_discriminator_scores_motion_only():
+    torch.manual_seed(0)
+    d = MotionDiscriminator("tiny").eval()
+    poses = torch.randn(2, 64, 2, 121)
+    scores = d(poses)
+    assert scores.shape == (2, 15)  # 63 differences -> /2 -> /2 -> k3 -> k3
+    assert torch.allclose(d(poses + 3.0), scores, atol=1e-5)  # a constant offset has no motion
+    assert not torch.allclose(d(poses * 2), scores, atol=1e-3)
+
+
+def test_gan_step_trains_the_discriminator_apart_from_the_generator():
+    torch.manual_seed(0)
+    gan = MotionGAN("tiny", weight=0.1, lr=1e-3, device="cpu")
+    real, fake = torch.randn(4, 64, 2, 121), torch.randn(4, 64, 2, 121, requires_grad=True)
+    g = gan.generator_loss(fake)
+    g.backward()
+    assert fake.grad is not None and float(fake.grad.abs().sum()) > 0
+    before = [p.detach().clone() for p in gan.net.parameters()]
+    d_losses = [float(gan.step(real, fake)["d_gan"]) for _ in range(5)]
+    assert all(np.isfinite(d_losses)) and d_losses[-1] < d_losses[0]
+    assert any(not torch.equal(a, b) for a, b in zip(before, gan.net.parameters()))
+
+
+def test_s2g_recipe_is_the_global_pose_bn_generator_with_a_discriminator(tiny_speaker, tmp_path):
+    run = tmp_path / "s2g"
+    r = cli("train", "--recipe", "s2g", "--data", tiny_speaker, "-o", run, "--steps", 3, *TINY)
+    assert r.exit_code == 0, r.output
+    config = json.loads((run / "config.json").read_text())
+    assert config["hierarchical"] is False and config["norm"] == "BN"
+    assert config["template"]["kind"] == "none" and config["options"]["motion_gan"] == 0.1
+    state = _state(run)
+    assert set(state["discriminator"]) == {"model", "optimizer"}
+    steps = [m for m in read_metrics(run) if "d_gan" in m]
+    assert len(steps) == 3 and len({m["d_gan"] for m in steps}) == 3
+    assert all(m["loss"] == pytest.approx(m["l1"] + m["g_gan"], rel=1e-5) for m in steps)
+    _, model, extras = load_run(run)
+    assert extras["templates"] is None and model.template_dim == 0
+    assert any(isinstance(m, torch.nn.BatchNorm1d) for m in model.modules())
+
+
+def test_motion_gan_option_resumes_exactly(tiny_speaker, tmp_path):
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    kw = dict(recipe="sdt-bp", data=tiny_speaker, preset="tiny", batch_size=4, quiet=True,
+              steps=5, seed=2, motion_gan=0.1)
+    train(TrainOptions(out=str(whole), **kw))
+    train(TrainOptions(out=str(part), stop_after=3, **kw))
+    train(TrainOptions(resume=str(part), quiet=True))
+    a, b = _state(whole), _state(part)
+    assert b["step"] == 5 and a["discriminator"]["model"].keys() == b["discriminator"][
+        "model"].keys()
+    for key, value in a["discriminator"]["model"].items():
+        assert torch.allclose(value.float(), b["discriminator"]["model"][key].float(),
+                              atol=1e-6), key
+    for key, value in a["model"].items():
+        assert torch.allclose(value.float(), b["model"][key].float(), atol=1e-6), key
+    da = [m["d_gan"] for m in read_metrics(whole) if "d_gan" in m]
+    db = [m["d_gan"] for m in read_metrics(part) if "d_gan" in m]
+    assert len(db) == 5 and np.allclose(da, db, atol=1e-6)
+
+
+def test_motion_gan_is_refused_where_it_cannot_apply(tiny_speaker, tmp_path):
+    r = cli("train", "--recipe", "vae", "--data", tiny_speaker, "-o", tmp_path / "v",
+            "--motion-gan", "0.1", "--steps", 1, *TINY)
+    assert r.exit_code == 1 and "--motion-gan" in r.output and not (tmp_path / "v").exists()
+    r = cli("train", "--recipe", "sdt-bp", "--data", tiny_speaker, "-o", tmp_path / "n",
+            "--motion-gan", "-1", *TINY)
+    assert r.exit_code == 2
