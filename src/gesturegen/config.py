@@ -18,6 +18,7 @@ DECODER_FILE = "template_decoder.onnx"
 TEMPLATES_FILE = "templates.npy"
 
 TEMPLATE_KINDS = ("bp", "vae", "none")
+MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
 QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
 CLIP_FRAMES = 64  # training clip length, frames (4.27 s at 15 fps)
@@ -67,6 +68,8 @@ class ModelConfig:
     canvas: tuple[int, int] = (1280, 720)  # (width, height) px
     anchor: tuple[float, float] = (640.0, 300.0)  # where the neck goes on the canvas, px
     template_kind: str = "bp"  # bp | vae | none
+    model_kind: str = "generator"  # generator | flow (see gesturegen.flow)
+    flow: dict = field(default_factory=dict)  # a flow's sizes and default temperature
     template_dim: int = 32
     num_templates: int = 0  # rows of templates.npy
     preset: str = "sdt"
@@ -95,6 +98,8 @@ class ModelConfig:
             raise ValueError("stats mean must be finite and std positive")
         if self.template_kind not in TEMPLATE_KINDS:
             raise ValueError(f"template kind {self.template_kind!r} not one of {TEMPLATE_KINDS}")
+        if self.model_kind not in MODEL_KINDS:
+            raise ValueError(f"model kind {self.model_kind!r} not one of {MODEL_KINDS}")
         if self.quantize not in QUANTIZE_KINDS:
             raise ValueError(f"quantize {self.quantize!r} not one of {QUANTIZE_KINDS}")
         if self.template_kind != "none" and self.template_dim < 1:
@@ -135,12 +140,9 @@ class ModelConfig:
             "norm": self.norm,
             "quantize": self.quantize,
             "window": asdict(self.window),
-            "inputs": {
-                "mel": "float32 (1, n_mels, T), T = n_samples // hop_length + 1",
-                "template": "float32 (1, dim); absent when template kind is none",
-                "num_frames": "int64 (1,), F = floor(n_samples * fps / sample_rate)",
-            },
-            "outputs": {"poses": "float32 (1, F, 2, 121), normalized model space"},
+            "model_kind": self.model_kind,
+            **({"flow": self.flow} if self.model_kind == "flow" else {}),
+            **_io_description(self.model_kind),
             "training": self.training,
             "metrics": self.metrics,
             "export": self.export,
@@ -174,6 +176,7 @@ class ModelConfig:
                 anchor=(float(d["anchor"]["x"]), float(d["anchor"]["y"]))
                 if "anchor" in d else (640.0, 300.0),
                 template_kind=tpl.get("kind", "none"), template_dim=int(tpl.get("dim", 0)),
+                model_kind=d.get("model_kind", "generator"), flow=dict(d.get("flow", {})),
                 num_templates=int(tpl.get("count", 0)), preset=d.get("preset", "sdt"),
                 norm=d.get("norm", "IN*"), quantize=d.get("quantize", "none"),
                 window=WindowConfig(**d.get("window", {})), training=d.get("training", {}),
@@ -201,6 +204,20 @@ class ModelConfig:
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: model config is not valid JSON ({e})") from e
         return cls.from_dict(d, source=str(path))
+
+
+def _io_description(model_kind: str) -> dict:
+    """model.json's `inputs` / `outputs`: what generator.onnx takes and gives."""
+    if model_kind == "flow":
+        return {"inputs": {"z": "float32 (1, 242), latent noise x temperature",
+                           "cond": "float32 (1, C), previous poses then the audio window",
+                           "h": "float32 (K, layers, 1, hidden)", "c": "the same"},
+                "outputs": {"pose": "float32 (1, 242), normalized model space",
+                            "h_out": "next h", "c_out": "next c"}}
+    return {"inputs": {"mel": "float32 (1, n_mels, T), T = n_samples // hop_length + 1",
+                       "template": "float32 (1, dim); absent when template kind is none",
+                       "num_frames": "int64 (1,), F = floor(n_samples * fps / sample_rate)"},
+            "outputs": {"poses": "float32 (1, F, 2, 121), normalized model space"}}
 
 
 def default_anchor(mean_global: np.ndarray, scale_factor: float,
@@ -233,10 +250,14 @@ def model_card(cfg: ModelConfig, sizes: dict | None = None) -> str:
     if q:
         rows.append(("quantization error", f"{q['mean_px']:.3f} px mean, {q['max_px']:.2f} px "
                                            f"max vs fp32 at {cfg.canvas[0]}x{cfg.canvas[1]}"))
-    parity = (cfg.export or {}).get("parity")
-    if parity:
+    parity = (cfg.export or {}).get("parity") or {}
+    if parity.get("max_abs_diff"):
         rows.append(("export parity", f"max abs diff {max(parity['max_abs_diff']):.1e} "
                                       f"(onnxruntime vs torch, normalized poses)"))
+    if "sample_max_abs_px" in parity:
+        rows.append(("export parity", f"one step {parity['step_max_abs_diff']:.1e}; seeded "
+                                      f"{parity['sample_frames']}-frame sample "
+                                      f"{parity['sample_max_abs_px']:.1e} px"))
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     return (f"# Model card: {cfg.name}\n\n{cfg.description or ''}\n\n| | |\n|---|---|\n"
             f"{table}\n\nFiles: " + ", ".join(sorted(sizes or {})) + ".\n")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen import audio, skeleton, templates
+from gesturegen import audio, flow, skeleton, templates
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig)
 
@@ -164,7 +164,10 @@ class Model:
         self.templates = self._load_templates()
         self._generator = get_session(self.folder / GENERATOR_FILE, threads)
         self._inputs = {i.name for i in self._generator.get_inputs()}
-        missing = {"mel", "num_frames"} - self._inputs
+        self.flow = (flow.FlowSampler(self._generator, get_session(
+            self.folder / flow.FEATURES_FILE, threads), self.config.flow)
+            if self.config.model_kind == "flow" else None)  # an autoregressive flow bundle
+        missing = ({"z", "cond", "h", "c"} if self.flow else {"mel", "num_frames"}) - self._inputs
         if missing:
             raise ValueError(f"{self.folder / GENERATOR_FILE}: generator lacks inputs "
                              f"{sorted(missing)}; re-export it with `gesturegen export`")
@@ -175,6 +178,8 @@ class Model:
             need += [ENCODER_FILE, DECODER_FILE]
         if self.config.num_templates:
             need.append(TEMPLATES_FILE)
+        if self.config.model_kind == "flow":
+            need.append(flow.FEATURES_FILE)
         missing = [f for f in need if not (self.folder / f).is_file()]
         if missing:
             raise ValueError(f"{self.folder}: model bundle is missing {', '.join(missing)} "
@@ -316,12 +321,22 @@ class Model:
         return out
 
     def synthesize(self, audio_or_path, seed=None, template=None, template_index=None,
-                   template_mix=None, template_from=None, size=None, progress=False):
-        """Audio (path or 16 kHz mono wave) -> (keypoints (F, 137, 3) float32, meta dict)."""
+                   template_mix=None, template_from=None, size=None, progress=False,
+                   temperature=None):
+        """Audio (path or 16 kHz mono wave) -> (keypoints (F, 137, 3) float32, meta dict).
+
+        A flow bundle draws its latent noise from `seed`, scaled by `temperature`."""
         wave, file_name = read_wave(audio_or_path)
         vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
                                               template_from)
-        poses = self.generate(wave, vector, progress=progress)
+        if self.flow is not None:
+            poses, tmeta = self.flow.generate(wave, seed, temperature,
+                                              self.config.window.min_frames)
+        elif temperature is not None:
+            raise templates.TemplateError(f"model {self.name!r} is not a flow; it takes no "
+                                          f"temperature")
+        else:
+            poses = self.generate(wave, vector, progress=progress)
         duration = round(len(wave) / audio.SAMPLE_RATE, 4)
         del wave  # an hour of audio is 230 MB: free it before the keypoints are made
         canvas = tuple(size) if size is not None else self.config.canvas

@@ -47,9 +47,12 @@ def _default_output(audio: Path) -> Path:
               help="Write N variants <stem>_<k>.<ext>, k = 0..N-1 (seeds seed..seed+N-1).")
 @click.option("--size", callback=parse_size, metavar="WxH",
               help="Canvas size of the output [default: the model's, 1280x720].")
+@click.option("--temperature", type=click.FloatRange(min=0), default=None,
+              help="Flow models (moglow): scale of the latent noise the seed draws "
+                   "[default: the model's, 1.0].")
 @click.pass_context
 def synth(ctx, audio, output, model, seed, template, template_mix, template_from,
-          num_samples, size):
+          num_samples, size, temperature):
     """Make a gesture track for the speech in AUDIO."""
     from gesturegen.batch import numbered_path, write_output
     from gesturegen.runtime import load_model, read_wave
@@ -67,7 +70,8 @@ def synth(ctx, audio, output, model, seed, template, template_mix, template_from
         sample_seed = base + k if not any(v is not None for v in opts.values()) else None
         try:
             keypoints, meta = net.synthesize(wave, seed=sample_seed, size=size,
-                                             progress=progress, **opts)
+                                             progress=progress, temperature=temperature,
+                                             **opts)
         except TemplateError as e:
             raise click.UsageError(str(e)) from e
         meta["audio"]["file"] = name

@@ -40,6 +40,18 @@ def dct_matrix(n_in: int, n_out: int) -> np.ndarray:
     return d.astype(np.float32)
 
 
+def resample_linear(x, n):
+    """(B, C, T) -> (B, C, n), as F.interpolate(mode="linear", align_corners=False), written
+    with gathers so that n may be a traced 0-d int64 tensor (the exported num_frames input)."""
+    t = torch._shape_as_tensor(x)[-1].to(x.device)  # a tensor, so tracing keeps it dynamic
+    src = ((torch.arange(n, device=x.device).float() + 0.5) * (t.float() / n) - 0.5).clamp(min=0)
+    lo = torch.floor(src)
+    w = src - lo
+    lo = lo.long()
+    hi = torch.minimum(lo + 1, t - 1)
+    return x.index_select(-1, lo) * (1 - w) + x.index_select(-1, hi) * w
+
+
 class MFCCFrontEnd(nn.Module):
     """(B, 80, T) power mel, num_frames -> (B, F, N_MFCC) standardised MFCCs at the pose rate."""
 
@@ -49,10 +61,10 @@ class MFCCFrontEnd(nn.Module):
         self.register_buffer("mean", torch.zeros(n_mfcc))
         self.register_buffer("std", torch.ones(n_mfcc))
 
-    def raw(self, mel, num_frames: int):
+    def raw(self, mel, num_frames):
         db = 10.0 * torch.log10(torch.clamp(mel, min=DB_FLOOR))
         c = torch.matmul(db.transpose(1, 2), self.dct).transpose(1, 2)  # (B, n_mfcc, T)
-        return F.interpolate(c, size=num_frames, mode="linear").transpose(1, 2)
+        return resample_linear(c, num_frames).transpose(1, 2)
 
     def forward(self, mel, num_frames: int):
         return (self.raw(mel, num_frames) - self.mean) / self.std
@@ -69,6 +81,7 @@ class Audio2Body(nn.Module):
     """(mel (B, 80, T), num_frames, template=None) -> (B, F, 2, 121) normalised poses."""
 
     template_dim = 0  # no template: exported with the (mel, num_frames) generator graph
+    exporter = "torchscript"  # the dynamo exporter cannot unroll an LSTM over a dynamic length
 
     def __init__(self, preset="sdt"):
         super().__init__()
@@ -81,7 +94,7 @@ class Audio2Body(nn.Module):
         self.register_buffer("pca_mean", torch.zeros(POSE_CHANNELS))
         self.register_buffer("pca_basis", torch.eye(NUM_PCA, POSE_CHANNELS))  # rows orthonormal
 
-    def coefficients(self, mel, num_frames: int):
+    def coefficients(self, mel, num_frames):
         """(B, F, NUM_PCA): step t + DELAY of the LSTM reads out frame t; the audio features
         are held at their last value past the end."""
         feats = self.frontend(mel, num_frames).transpose(1, 2)  # (B, n_mfcc, F)
@@ -94,7 +107,7 @@ class Audio2Body(nn.Module):
         flat = poses.reshape(poses.shape[0], poses.shape[1], POSE_CHANNELS)
         return torch.matmul(flat - self.pca_mean, self.pca_basis.t())
 
-    def forward(self, mel, num_frames: int, template=None):
+    def forward(self, mel, num_frames, template=None):
         flat = torch.matmul(self.coefficients(mel, num_frames), self.pca_basis) + self.pca_mean
         return flat.reshape(flat.shape[0], flat.shape[1], 2, NUM_LANDMARKS)
 

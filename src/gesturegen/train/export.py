@@ -64,6 +64,17 @@ class GeneratorGraphNoTemplate(nn.Module):
         return self.generator(mel, n, None)
 
 
+class GeneratorGraphTraced(nn.Module):
+    """(mel, num_frames) -> poses for the TorchScript exporter: num_frames stays a tensor."""
+
+    def __init__(self, generator: nn.Module):
+        super().__init__()
+        self.generator = generator
+
+    def forward(self, mel, num_frames):
+        return self.generator(mel, num_frames.reshape(-1)[0], None)
+
+
 class EncoderGraph(nn.Module):
     def __init__(self, vae):
         super().__init__()
@@ -116,9 +127,24 @@ def _strip(path) -> None:
     onnx.save(model, str(path))
 
 
+def _onnx_export_traced(module, args, path, input_names, output_names, dynamic_axes) -> None:
+    """The TorchScript exporter: it maps nn.LSTM to ONNX's LSTM over a dynamic length."""
+    with quiet():
+        torch.onnx.export(module, args, str(path), dynamo=False, opset_version=OPSET,
+                          input_names=input_names, output_names=output_names,
+                          dynamic_axes=dynamic_axes)
+    _strip(path)
+
+
 def export_generator(generator: nn.Module, path) -> None:
     """Write generator.onnx with a dynamic mel length and the num_frames input."""
     generator = generator.eval()
+    if getattr(generator, "exporter", "dynamo") == "torchscript":  # no template input
+        nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
+        _onnx_export_traced(GeneratorGraphTraced(generator).eval(), (_example_mel(), nf), path,
+                            ["mel", "num_frames"], ["poses"],
+                            {"mel": {2: "T"}, "poses": {1: "F"}})
+        return
     time_dim = torch.export.Dim("T", min=24)  # 24 mel frames: the audio encoder's minimum
     mel = _example_mel()
     nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
@@ -221,8 +247,10 @@ def _replace_dir(tmp: Path, out: Path) -> None:
 
 def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, templates=None,
                  quantize: str = "none", force: bool = False, check: bool = True,
-                 vae_decoder: bool = True) -> dict:
+                 vae_decoder: bool = True, graphs=None) -> dict:
     """Export everything into a temp folder beside `out_dir`, check it, then rename it in.
+
+    `graphs(folder, model, cfg, check) -> report` replaces the one-pass generator graph.
 
     Returns the export report (parity figures, quantization error) also stored in model.json.
     """
@@ -234,7 +262,7 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     tmp.mkdir()
     try:
         report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check,
-                              vae_decoder)
+                              vae_decoder, graphs)
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -242,12 +270,12 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     return report
 
 
-def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check,
-                 vae_decoder=True) -> dict:
-    generator = generator.eval()
+def _generator_graph(tmp: Path, generator, check: bool) -> dict:
+    """generator.onnx of a one-pass generator, and its parity figures."""
     gen_path = tmp / GENERATOR_FILE
     export_generator(generator, gen_path)
-    report = {"opset": OPSET, "torch": torch.__version__, "exporter": "torch.onnx dynamo"}
+    report = {"opset": OPSET, "torch": torch.__version__,
+              "exporter": "torch.onnx " + getattr(generator, "exporter", "dynamo")}
     if check:
         p = parity(generator, gen_path)
         report["parity"] = p
@@ -256,6 +284,16 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
         if worst > PARITY_TOL:
             raise RuntimeError(f"export parity check failed: onnxruntime differs from torch by "
                                f"{worst:.2e} > {PARITY_TOL:g} (normalized poses)")
+    return report
+
+
+def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check,
+                 vae_decoder=True, graphs=None) -> dict:
+    generator = generator.eval()
+    if graphs is not None:  # a model that writes its own graphs (a flow: step + features)
+        report = graphs(tmp, generator, cfg, check)
+    else:
+        report = _generator_graph(tmp, generator, check)
     if vae is not None:
         export_vae(vae, tmp, decoder=vae_decoder)
         if check:
@@ -366,5 +404,13 @@ def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bo
     training, run_metrics = _run_summary(run_dir, config, extras)
     cfg = config_from_run(config, name or Path(out_dir).name, training,
                           dict(run_metrics, **(metrics or {})))
+    graphs = None
+    if config["model"]["kind"] == "moglow":
+        from gesturegen.train.flow_export import write_flow_graphs  # it builds on this module
+
+        if quantize != "none":
+            raise ValueError(f"{run_dir}: a flow (moglow) bundle is exported in fp32 only; "
+                             f"drop --quantize")
+        graphs = write_flow_graphs
     return write_bundle(out_dir, model, cfg, vae=vae, templates=extras.get("templates"),
-                        quantize=quantize, force=force)
+                        quantize=quantize, force=force, graphs=graphs)

@@ -226,9 +226,7 @@ class FeatureGraph(nn.Module):
         self.frontend = model.frontend
 
     def forward(self, mel, num_frames):
-        n = num_frames.reshape(-1)[0].item()
-        torch._check(n >= 1)
-        return self.frontend(mel, n)
+        return self.frontend(mel, num_frames.reshape(-1)[0])
 
 
 def build_moglow(preset="sdt") -> MoGlow:

@@ -90,6 +90,8 @@ def check_options(o: TrainOptions) -> None:
                          f"({', '.join(GAN_RECIPES)}), not {o.recipe}")
     if o.recipe == "sdt-vae" and not o.vae:
         raise ValueError("recipe sdt-vae needs --vae RUN, a run of `--recipe vae`")
+    if o.norm is not None and o.recipe in ("audio2body", "moglow"):
+        raise ValueError(f"--norm does not apply to {o.recipe} (an LSTM model without norms)")
     if o.vae and o.recipe != "sdt-vae":
         raise ValueError(f"--vae only goes with --recipe sdt-vae, not {o.recipe}")
     if not o.data:
@@ -130,6 +132,8 @@ def options_for_resume(o: TrainOptions) -> TrainOptions:
 
 
 def model_norm(o: TrainOptions) -> str:
+    if o.recipe in ("audio2body", "moglow"):
+        return "none"  # LSTM models: no normalisation layers
     return o.norm or ("BN" if o.recipe in ("vae", "s2g") else "IN*")
 
 
