@@ -29,7 +29,9 @@ train() {  # train NAME STEPS ARGS...: skip a finished run (its last step file i
   fi
 }
 # MoGlow is the long one: it trains beside the others (one thread each).
-train moglow "$MOGLOW_STEPS" --recipe moglow &          # Adam 1.5e-3, warm-up over 1/10
+# Adam 5e-4 with the Noam warm-up over a tenth of the run: at this size the recipe's default
+# peak 1.5e-3 diverged (nll 0.8 -> 276 per channel as the warm-up passed 8e-4, 20 steps).
+train moglow "$MOGLOW_STEPS" --recipe moglow --lr 5e-4 &
 train audio2body "$STEPS" --recipe audio2body           # Adam 1e-3 (the recipe's default)
 train vae "$STEPS" --recipe vae --lr 5e-4
 train sdt-vae "$STEPS" --recipe sdt-vae --vae "$WORK/runs/vae" --lr 5e-4

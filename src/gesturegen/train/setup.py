@@ -40,7 +40,7 @@ class TrainOptions:
     hierarchical: bool = True
     template_dim: int = 32
     vae: str | None = None
-    motion_gan: float | None = None  # weight of the S2G motion discriminator; None: s2g 0.1, else off
+    motion_gan: float | None = None  # S2G motion discriminator weight; None: s2g 0.1, else 0
     resume: str | None = None
     precision: str = "fp32"
     checkpoint_every: int | None = None  # steps; None = every epoch
