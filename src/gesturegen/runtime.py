@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen import audio, skeleton, templates
+from gesturegen import audio, flow, skeleton, templates
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig)
 # Re-exported: callers have always found the resolver here.
@@ -166,7 +166,10 @@ class Model:
         self.templates = self._load_templates()
         self._generator = get_session(self.folder / GENERATOR_FILE, threads)
         self._inputs = {i.name for i in self._generator.get_inputs()}
-        missing = {"mel", "num_frames"} - self._inputs
+        self.flow = (flow.FlowSampler(self._generator, get_session(
+            self.folder / flow.FEATURES_FILE, threads), self.config.flow)
+            if self.config.model_kind == "flow" else None)  # an autoregressive flow bundle
+        missing = ({"z", "cond", "h", "c"} if self.flow else {"mel", "num_frames"}) - self._inputs
         if missing:
             raise ValueError(f"{self.folder / GENERATOR_FILE}: generator lacks inputs "
                              f"{sorted(missing)}; re-export it with `gesturegen export`")
@@ -177,6 +180,8 @@ class Model:
             need += [ENCODER_FILE, DECODER_FILE]
         if self.config.num_templates:
             need.append(TEMPLATES_FILE)
+        if self.config.model_kind == "flow":
+            need.append(flow.FEATURES_FILE)
         missing = [f for f in need if not (self.folder / f).is_file()]
         if missing:
             raise ValueError(f"{self.folder}: model bundle is missing {', '.join(missing)} "
@@ -324,7 +329,7 @@ class Model:
 
     def synthesize(self, audio_or_path, seed=None, template=None, template_index=None,
                    template_mix=None, template_from=None, size=None, progress=False,
-                   sample_rate=None):
+                   sample_rate=None, temperature=None):
         """Speech -> (keypoints, meta): one gesture track, F = floor(seconds * fps) frames.
 
         audio_or_path: a path to any audio or video file ffmpeg decodes ("-" reads standard
@@ -341,6 +346,7 @@ class Model:
         progress: show a bar on stderr for audio longer than one window.
         sample_rate: the rate of an array given as audio, in Hz [default: 16000]; it is
             resampled to 16 kHz. Files carry their own rate.
+        temperature: flow models only: the scale of the latent noise `seed` draws.
 
         Returns keypoints (F, 137, 3) float32 (x, y in pixels of the canvas, c = 1 for points
         the model makes, 0 with x = y = 0 for the rest) and meta {"fps", "canvas": {"width",
@@ -356,7 +362,14 @@ class Model:
         vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
                                               template_from)
         wave, file_name = read_wave(audio_or_path, sample_rate)
-        poses = self.generate(wave, vector, progress=progress)
+        if self.flow is not None:
+            poses, tmeta = self.flow.generate(wave, seed, temperature,
+                                              self.config.window.min_frames)
+        elif temperature is not None:
+            raise templates.TemplateError(f"model {self.name!r} is not a flow; it takes no "
+                                          f"temperature")
+        else:
+            poses = self.generate(wave, vector, progress=progress)
         duration = round(len(wave) / audio.SAMPLE_RATE, 4)
         del wave  # an hour of audio is 230 MB: free it before the keypoints are made
         canvas = tuple(size) if size is not None else self.config.canvas

@@ -116,10 +116,13 @@ def _check_target(src: str, target, num_samples: int) -> list:
               help="Write N variants <stem>_<k>.<ext>, k = 0..N-1 (seeds seed..seed+N-1).")
 @click.option("--size", callback=parse_size, metavar="WxH",
               help="Canvas size of the output [default: the model's, 1280x720].")
+@click.option("--temperature", type=click.FloatRange(min=0), default=None,
+              help="Flow models (moglow): scale of the latent noise the seed draws "
+                   "[default: the model's, 1.0].")
 @verbosity
 @click.pass_context
 def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template_from,
-          num_samples, size):
+          num_samples, size, temperature):
     """Make a gesture track for the speech in each AUDIO (any audio or video file ffmpeg
     decodes; - reads standard input)."""
     from gesturegen.cli import USER_ERRORS
@@ -130,6 +133,8 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
     plan = [(src, _check_target(src, target, num_samples))
             for src, target in _plan(audio, output, fmt)]
     net = load_model(model)
+    if temperature is not None and net.flow is None:
+        raise click.UsageError(f"--temperature: model {model!r} is not a flow; it takes none")
     try:  # every template option is checked once, before any audio is read
         net.resolve_template(**opts)
     except TemplateError as e:
@@ -137,7 +142,7 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
     failed = []
     for src, targets in plan:
         try:
-            _synth_one(ctx, net, src, targets, seed, size, opts)
+            _synth_one(ctx, net, src, targets, seed, size, opts, temperature)
         except USER_ERRORS as e:
             if len(plan) == 1:
                 raise
@@ -149,7 +154,8 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
         ctx.exit(1)
 
 
-def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict) -> None:
+def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict,
+               temperature=None) -> None:
     import gesturegen
     from gesturegen.runtime import read_wave
 
@@ -159,7 +165,8 @@ def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict) -> Non
     for k, target in enumerate(targets):
         sample_seed = base + k if not any(v is not None for v in opts.values()) else None
         keypoints, meta = net.synthesize(wave, seed=sample_seed, size=size,
-                                         progress=show_progress(ctx) and long_audio, **opts)
+                                         progress=show_progress(ctx) and long_audio,
+                                         temperature=temperature, **opts)
         meta["audio"]["file"] = name
         existed = target != "-" and Path(target).exists()
         try:
