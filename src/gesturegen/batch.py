@@ -2,48 +2,122 @@
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import contextlib
 import hashlib
 import multiprocessing
 import os
+import queue
+import signal
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif", ".opus")
 FORMAT_SUFFIX = {"json": ".json", "npz": ".npz", "mp4": ".mp4", "openpose": ""}
 SEED_MODULUS = 2 ** 31  # per-file seeds stay within what every RNG takes
+LOCK_FILE = ".gesturegen-batch.lock"  # in OUT_DIR while a batch writes there
+POLL_SECONDS = 0.2  # how often the parent looks at its workers and workers at their parent
+STOP_SECONDS = 3.0  # a stopped worker gets this long to clean up before it is killed
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, as shells do
 
-__all__ = ["find_audio", "file_seed", "output_path", "write_output", "run_batch", "BatchResult"]
+__all__ = ["find_audio", "file_seed", "output_path", "plan_outputs", "write_output",
+           "run_batch", "BatchResult", "Interrupted"]
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived; `code` is the exit status (130 or 143)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.code = EXIT_CODES.get(signum, 128 + signum)
+
+
+def _hidden(rel: Path) -> bool:
+    return any(part.startswith(".") for part in rel.parts)
+
+
+def _check_pattern(pattern: str) -> None:
+    parts = Path(pattern).parts
+    if Path(pattern).is_absolute() or ".." in parts:
+        raise ValueError(f"--glob {pattern!r}: patterns are relative to IN_DIR and may not "
+                         f"leave it (no absolute paths, no '..')")
 
 
 def find_audio(in_dir, pattern: str | None = None) -> list[Path]:
     """Audio files under in_dir (relative paths, sorted); `pattern` is a glob such as
-    '**/*.wav' relative to in_dir, else every file with a known audio suffix."""
+    '**/*.wav' relative to in_dir, else every file with a known audio suffix. Hidden files and
+    folders are skipped, and nothing outside in_dir is ever taken."""
     root = Path(in_dir)
     if not root.is_dir():
         raise ValueError(f"{root}: not a folder; batch takes a folder of audio files")
     if pattern:
+        _check_pattern(pattern)
         found = [p for p in root.glob(pattern) if p.is_file()]
     else:
         found = [p for p in root.rglob("*")
                  if p.is_file() and p.suffix.lower() in AUDIO_SUFFIXES]
-    rels = [p.relative_to(root) for p in found if not p.name.startswith(".")]
+    real_root = root.resolve()
+    rels = [p.relative_to(root) for p in found]
+    # A symlink may still point out of in_dir; resolve() follows it.
+    rels = [r for r in rels if not _hidden(r) and (root / r).resolve().is_relative_to(real_root)]
     return sorted(rels, key=lambda p: p.as_posix())
+
+
+def _key(rel) -> bytes:
+    # surrogateescape: a file name that is not valid UTF-8 keeps its own bytes
+    return Path(rel).as_posix().encode("utf-8", "surrogateescape")
+
+
+def display(rel) -> str:
+    """A relative path as text that can always be printed (undecodable bytes as \\xNN)."""
+    return _key(rel).decode("utf-8", "backslashreplace")
 
 
 def file_seed(base_seed: int, rel) -> int:
     """Seed of one file from the base seed and its relative path, the same in any run order."""
-    key = f"{int(base_seed)}:{Path(rel).as_posix()}".encode()
+    key = f"{int(base_seed)}:".encode() + _key(rel)
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") % SEED_MODULUS
 
 
-def output_path(out_dir, rel, fmt: str) -> Path:
-    """OUT_DIR/<rel without suffix><format suffix> (an OpenPose output is a folder)."""
+def output_path(out_dir, rel, fmt: str, keep_suffix: bool = False) -> Path:
+    """OUT_DIR/<rel without suffix><format suffix> (an OpenPose output is a folder);
+    `keep_suffix` keeps the audio suffix (`x_wav.json`), for names that would collide."""
     if fmt not in FORMAT_SUFFIX:
         raise ValueError(f"unknown format {fmt!r}; use one of {', '.join(FORMAT_SUFFIX)}")
     rel = Path(rel)
-    return Path(out_dir) / rel.parent / (rel.stem + FORMAT_SUFFIX[fmt])
+    stem = rel.stem + (f"_{rel.suffix[1:]}" if keep_suffix and rel.suffix else "")
+    return Path(out_dir) / rel.parent / (stem + FORMAT_SUFFIX[fmt])
+
+
+def plan_outputs(rels, out_dir, fmt: str) -> tuple[dict, list]:
+    """Output path of each input -> ({rel: path}, [(rel, message)] for inputs refused).
+
+    Names that would collide (`x.wav` and `x.flac`; `d.wav` as an OpenPose folder `d` and
+    `d/b.wav`; case-only differences, which collide on some file systems) keep their audio
+    suffix: `x_wav.json`, `x_flac.json`. What still collides is refused with the list."""
+    def fold(path):
+        return os.fspath(path).casefold()
+
+    plain = {rel: output_path(out_dir, rel, fmt) for rel in rels}
+    taken: dict = {}
+    for rel, dst in plain.items():
+        taken.setdefault(fold(dst), []).append(rel)
+    parents = {fold(p) for dst in plain.values() for p in dst.parents}
+    clash = {rel for rels_ in taken.values() if len(rels_) > 1 for rel in rels_}
+    clash |= {rel for rel, dst in plain.items() if fold(dst) in parents}
+    plan = {rel: output_path(out_dir, rel, fmt, keep_suffix=rel in clash) for rel in rels}
+    groups: dict = {}
+    for rel, dst in plan.items():
+        groups.setdefault(fold(dst), []).append(rel)
+    refused = []
+    for rels_ in groups.values():
+        if len(rels_) > 1:
+            names = ", ".join(display(r) for r in rels_)
+            refused += [(r, f"output name collides with {names} (names differ only in case); "
+                            f"rename one of them") for r in rels_]
+    bad = {r for r, _ in refused}
+    return {r: p for r, p in plan.items() if r not in bad}, refused
 
 
 def numbered_path(path, k: int) -> Path:
@@ -74,39 +148,94 @@ class BatchResult:
     done: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
     failed: list = field(default_factory=list)  # (relative path, message)
+    interrupted: int = 0  # exit status when a signal stopped the batch, else 0
 
     def summary(self) -> str:
         text = (f"{len(self.done)} written, {len(self.skipped)} skipped (already there), "
                 f"{len(self.failed)} failed")
+        if self.interrupted:
+            text = f"interrupted: {text}, the rest not started"
         return text + "".join(f"\n  failed: {rel}: {msg}" for rel, msg in self.failed)
+
+
+def _message(e: BaseException) -> str:
+    if isinstance(e, MemoryError):
+        return "out of memory (MemoryError); the file is too long for this machine"
+    text = " ".join(str(e).split())
+    # A user error says what it is; anything else also says what kind of failure it was.
+    if isinstance(e, (ValueError, RuntimeError, OSError)):
+        return text or type(e).__name__
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
 def _one(task: tuple) -> tuple:
     """Worker: synthesize one file. Returns (rel, None) or (rel, error message)."""
     model_dir, src, dst, rel, seed, size = task
-    from gesturegen.runtime import load_model, read_wave
-
     try:
+        if _key(src) != src.encode("utf-8", "replace"):
+            raise ValueError("the file name is not valid UTF-8, which the audio reader "
+                             "needs; rename the file")
+        from gesturegen.runtime import load_model, read_wave
+
         model = load_model(model_dir, threads=1)  # one intra-op thread per job, cached
         wave, name = read_wave(src)
         keypoints, meta = model.synthesize(wave, seed=seed, size=size)
         meta["audio"]["file"] = name
         write_output(dst, keypoints, meta, audio=wave)
         return rel, None
-    except (ValueError, RuntimeError, OSError) as e:
-        return rel, " ".join(str(e).split()) or type(e).__name__
+    except Exception as e:  # noqa: BLE001 - whatever fails, it is this file's failure line
+        return rel, _message(e)
 
 
 def _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size, result):
+    from gesturegen.writers import output_state
+
+    plan, refused = plan_outputs(find_audio(in_dir, pattern), out_dir, fmt)
+    result.failed += [(display(rel), msg) for rel, msg in refused]
     tasks = []
-    for rel in find_audio(in_dir, pattern):
-        dst = output_path(out_dir, rel, fmt)
-        if dst.exists() and not overwrite:
-            result.skipped.append(rel.as_posix())
+    for rel, dst in sorted(plan.items(), key=lambda item: _key(item[0])):
+        state = output_state(dst, fmt)
+        if state == "complete" and not overwrite:
+            result.skipped.append(display(rel))
             continue
-        tasks.append((model_dir, str(Path(in_dir) / rel), str(dst), rel.as_posix(),
+        if state == "wrong-kind":
+            kind = "folder" if fmt == "openpose" else "file"
+            result.failed.append((display(rel), f"{dst}: exists and is not an output of this "
+                                                f"format (expected a {kind}); move it away"))
+            continue
+        tasks.append((model_dir, str(Path(in_dir) / rel), str(dst), display(rel),
                       file_seed(seed, rel), size))
     return tasks
+
+
+@contextlib.contextmanager
+def output_lock(out_dir):
+    """Hold OUT_DIR's lock file for the whole run; a second batch there is refused."""
+    import fcntl  # POSIX; the lock dies with its process, so a killed run leaves none held
+
+    path = Path(out_dir) / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # The holder before us may have removed the file after we opened it.
+            if os.stat(path).st_ino != os.fstat(fd).st_ino:
+                raise BlockingIOError
+        except (BlockingIOError, FileNotFoundError):
+            raise ValueError(f"{out_dir}: another gesturegen batch is writing here (it holds "
+                             f"{LOCK_FILE}); wait for it or choose another output folder") from None
+        yield
+        os.unlink(path)  # while still held, so no one else ever locks a stale file
+    finally:
+        os.close(fd)
+
+
+def _check_folders(in_dir, out_dir) -> None:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; -o takes an output folder")
+    if out.resolve() == Path(in_dir).resolve():
+        raise ValueError(f"{out_dir}: the output folder must differ from the input folder")
 
 
 def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1,
@@ -114,31 +243,63 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
               size=None, progress: bool = True) -> BatchResult:
     """Synthesize every audio file under in_dir into out_dir; a bad file is recorded, not fatal.
 
-    Every job runs onnxruntime on one thread, so results do not depend on `jobs`.
+    Every job runs onnxruntime on one thread, so results do not depend on `jobs`. SIGINT and
+    SIGTERM stop the run (workers too, their temporaries removed) and set `interrupted`.
     """
     from gesturegen.config import CONFIG_FILE, ModelConfig
     from gesturegen.runtime import resolve_model_dir
+    from gesturegen.writers import remove_stale_temporaries
 
     model_dir = str(resolve_model_dir(model))
     ModelConfig.load(Path(model_dir) / CONFIG_FILE)  # fail early, before any worker starts
-    if Path(out_dir).resolve() == Path(in_dir).resolve():
-        raise ValueError(f"{out_dir}: the output folder must differ from the input folder")
+    _check_folders(in_dir, out_dir)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
     result = BatchResult()
-    tasks = _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size, result)
+    with output_lock(out_dir), _signals_raise():
+        try:
+            remove_stale_temporaries(out_dir)  # left by a killed run; ours alone while locked
+            tasks = _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size,
+                           result)
+            _collect(tasks, jobs, progress, result)
+        except Interrupted as e:
+            result.interrupted = e.code
+    result.done.sort()
+    result.failed.sort()
+    return result
+
+
+def _collect(tasks, jobs, progress, result) -> None:
     bar = None
     if progress and tasks:
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="file", file=sys.stderr, leave=False)
-    for rel, error in _execute(tasks, jobs):
-        (result.done.append(rel) if error is None else result.failed.append((rel, error)))
+    try:
+        for rel, error in _execute(tasks, jobs):
+            (result.done.append(rel) if error is None else result.failed.append((rel, error)))
+            if bar is not None:
+                bar.update(1)
+    finally:
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    result.done.sort()
-    result.failed.sort()
-    return result
+            bar.close()
+
+
+@contextlib.contextmanager
+def _signals_raise():
+    """SIGINT and SIGTERM raise Interrupted in the main thread while the batch runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def handler(signum, frame):
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in EXIT_CODES}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _execute(tasks, jobs: int):
@@ -146,14 +307,119 @@ def _execute(tasks, jobs: int):
         for task in tasks:
             yield _one(task)
         return
-    # spawn: workers start clean (no onnxruntime thread pools inherited through fork)
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
-                                initializer=_worker_init) as pool:
-        for fut in cf.as_completed([pool.submit(_one, t) for t in tasks]):
-            yield fut.result()
+    yield from _Pool(min(jobs, len(tasks))).run(tasks)
 
 
-def _worker_init() -> None:
+class _Pool:
+    """Worker processes fed from one queue. Unlike concurrent.futures, it can stop at once
+    (queued files are dropped, running ones cut short and cleaned up) and it says which file
+    a crashed worker held, then replaces the worker."""
+
+    def __init__(self, jobs: int):
+        # spawn: workers start clean (no onnxruntime thread pools inherited through fork)
+        self.ctx = multiprocessing.get_context("spawn")
+        self.jobs = jobs
+        self.workers: dict = {}  # pid -> process
+        self.held: dict = {}  # pid -> relative path of the file that worker is on
+
+    def _start(self) -> None:
+        p = self.ctx.Process(target=_worker, args=(self.tasks, self.results, os.getpid()),
+                             daemon=True)
+        p.start()
+        self.workers[p.pid] = p
+
+    def run(self, tasks):
+        self.tasks, self.results = self.ctx.Queue(), self.ctx.Queue()
+        self.tasks.cancel_join_thread()  # never wait to flush files no one will take
+        for task in tasks:
+            self.tasks.put(task)
+        for _ in range(self.jobs):
+            self.tasks.put(None)
+        try:
+            for _ in range(self.jobs):
+                self._start()
+            pending = len(tasks)
+            while pending:
+                for rel, error in self._next():
+                    pending -= 1
+                    yield rel, error
+            for p in self.workers.values():
+                p.join(STOP_SECONDS)  # each has taken its stop sign and is exiting
+        finally:
+            self._stop()
+
+    def _next(self) -> list:
+        try:
+            kind, pid, rel, error = self.results.get(timeout=POLL_SECONDS)
+        except queue.Empty:
+            return self._reap()
+        if kind == "start":
+            self.held[pid] = rel
+            return []
+        if self.held.get(pid) != rel:
+            return []  # already reported as lost with its worker
+        del self.held[pid]
+        return [(rel, error)]
+
+    def _reap(self) -> list:
+        lost = []
+        for pid, p in list(self.workers.items()):
+            if p.exitcode is None or p.exitcode == 0:
+                continue
+            del self.workers[pid]
+            if pid in self.held:
+                lost.append((self.held.pop(pid), f"the worker processing it stopped (exit "
+                                                  f"status {p.exitcode}: killed or crashed)"))
+            self._start()
+        return lost
+
+    def _stop(self) -> None:
+        for p in self.workers.values():
+            if p.is_alive():
+                p.terminate()  # SIGTERM: the worker removes its temporaries and exits
+        for p in self.workers.values():
+            p.join(STOP_SECONDS)
+            if p.is_alive():
+                p.kill()
+                p.join(STOP_SECONDS)
+        self.results.close()
+        self.tasks.close()
+
+
+def _worker(tasks, results, parent: int) -> None:
+    """One job: take files until the queue says stop; exits when its parent dies."""
+    _worker_init(parent)
+    try:
+        while True:
+            task = tasks.get()
+            if task is None:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)  # done: exit quietly if stopped
+                return
+            results.put(("start", os.getpid(), task[3], None))
+            results.put(("done", os.getpid(), *_one(task)))
+    except KeyboardInterrupt:  # SIGTERM from the parent, after the temporaries are removed
+        sys.exit(EXIT_CODES[signal.SIGTERM])
+
+
+def _worker_init(parent: int) -> None:
     # Each worker is one job on one core: keep numpy's BLAS from starting its own threads.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    """A worker whose parent died (even by SIGKILL) stops, cleaning up as on SIGTERM."""
+    import _thread
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(POLL_SECONDS)
+    _thread.interrupt_main(signal.SIGTERM)
+    time.sleep(STOP_SECONDS)
+    os._exit(EXIT_CODES[signal.SIGTERM])  # the main thread is stuck in native code

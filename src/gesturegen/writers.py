@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import numpy as np
 
 NUM_KEYPOINTS = 137  # BODY_25 + face 70 + left hand 21 + right hand 21
 DEFAULT_FPS = 15.0  # frames/s assumed where a file does not say (OpenPose folders)
+MAX_STREAM_FRAMES = 15 * 3600 * 24  # frames read line by line: a day at 15 fps
 JSON_CHUNK_FRAMES = 900  # frames turned into Python lists at a time (1 min at 15 fps)
 XY_DECIMALS = 2  # pixel coordinates in JSON: 0.01 px is far below what anyone can see
 C_DECIMALS = 3  # confidences in JSON
@@ -40,9 +42,85 @@ __all__ = [
 ]
 
 
+_TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # _temp_name's
+
+
 def _temp_name(path: Path, tag: str) -> Path:
     # Hidden sibling that keeps the extension, so ffmpeg/numpy/etc. sniff the right format.
     return path.with_name(f".{path.stem}.{tag}-{uuid.uuid4().hex[:8]}{path.suffix}")
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Remove the temp files and folders atomic_path/atomic_dir left under `folder` when a
+    run was killed; only names of their own pattern are touched. Returns what was removed."""
+    removed = []
+    for root, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            if _TEMP_NAME.match(name):
+                path = Path(root) / name
+                (shutil.rmtree(path, ignore_errors=True) if path.is_dir()
+                 else path.unlink(missing_ok=True))
+                removed.append(path)
+        dirs[:] = [d for d in dirs if not _TEMP_NAME.match(d)]
+    return removed
+
+
+def output_state(path, fmt: str) -> str:
+    """'missing', 'complete', 'incomplete' (redo it) or 'wrong-kind' (a file where a folder
+    belongs or the reverse) for an output a batch may resume from. The checks read only a
+    file's ends, so resuming over an hour-long output stays quick."""
+    path = Path(path)
+    if not path.exists():
+        return "missing"
+    if (fmt == "openpose") != path.is_dir():
+        return "wrong-kind"
+    try:
+        ok = _COMPLETE[fmt](path)
+    except (OSError, ValueError, zipfile.BadZipFile):
+        ok = False
+    return "complete" if ok else "incomplete"
+
+
+def _ends(path: Path, n: int = 64) -> tuple[bytes, bytes]:
+    with open(path, "rb") as fh:
+        head = fh.read(n)
+        fh.seek(max(0, path.stat().st_size - n))
+        return head, fh.read()
+
+
+def _json_complete(path: Path) -> bool:
+    head, tail = _ends(path)
+    return head.startswith(b'{"format": "' + JSON_FORMAT.encode()) and tail.rstrip().endswith(b"]}")
+
+
+def _npz_complete(path: Path) -> bool:
+    with zipfile.ZipFile(path) as z:  # the central directory is written last
+        return "pose.npy" in z.namelist()
+
+
+def _mp4_complete(path: Path) -> bool:
+    """An MP4 whose top-level boxes are whole and include the index (moov, written last)."""
+    with open(path, "rb") as fh:
+        if fh.read(8)[4:] != b"ftyp":
+            return False
+        fh.seek(0)
+        while True:
+            box = fh.read(8)
+            if len(box) < 8:
+                return False
+            size, kind = int.from_bytes(box[:4], "big"), box[4:]
+            if kind == b"moov":
+                return True
+            if size < 8 or fh.seek(size - 8, os.SEEK_CUR) > path.stat().st_size:
+                return False
+
+
+def _openpose_complete(path: Path) -> bool:
+    return any(True for _ in path.iterdir()) and _looks_like_openpose_folder(path)
+
+
+_COMPLETE = {"json": _json_complete, "npz": _npz_complete, "mp4": _mp4_complete,
+             "openpose": _openpose_complete}
 
 
 @contextlib.contextmanager
@@ -58,9 +136,12 @@ def atomic_path(path):
     try:
         yield str(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            raise OSError(e.errno, f"{path}: cannot write it, the disk is full; free some "
+                                   f"space or write elsewhere") from e
         raise
 
 
@@ -228,6 +309,33 @@ def _load_json(path: Path):
             return json.load(fh)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from e
+    except RecursionError as e:
+        raise ValueError(f"{path}: JSON is nested too deeply to be a keypoint file") from e
+
+
+def _read_own_json(path: Path):
+    """A gesturegen JSON as _write_json lays it out (header line, one frame per line), read
+    frame by frame into one float32 array; None for any other layout (read it whole)."""
+    with open(path, encoding="utf-8") as fh:
+        try:
+            first = fh.readline(1 << 20)  # our header line is a few kB
+            if not (first.startswith('{"format": "' + JSON_FORMAT + '"')
+                    and first.endswith(",\n") and fh.readline(64) == ' "frames": [\n'):
+                return None
+            doc = json.loads(first[:-2] + "}")
+            count = doc.get("num_frames")
+            if not isinstance(count, int) or not 0 < count <= MAX_STREAM_FRAMES:
+                return None
+            kp = np.empty((count, NUM_KEYPOINTS, 3), dtype=np.float32)
+            for i in range(count):
+                line = fh.readline()
+                kp[i] = json.loads(line[1:] if i else line)
+            if fh.readline().strip() != "]}" or fh.read().strip():
+                return None
+        except (ValueError, TypeError, RecursionError):  # UnicodeDecodeError too
+            return None  # not our layout after all: the whole-file reader says what is wrong
+    doc["frames"] = kp
+    return doc
 
 
 def _read_gesturegen_json(path: Path, doc: dict):
@@ -235,7 +343,11 @@ def _read_gesturegen_json(path: Path, doc: dict):
         raise ValueError(f"{path}: not a gesturegen keypoint file (format {doc.get('format')!r})")
     if doc.get("layout", LAYOUT) != LAYOUT:
         raise ValueError(f"{path}: layout {doc.get('layout')!r} is not supported; expected {LAYOUT}")
-    if int(doc.get("version", 0)) > JSON_VERSION:
+    version = doc.get("version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ValueError(f"{path}: 'version' is {version!r}, expected a whole number "
+                         f"(this gesturegen writes {JSON_VERSION})")
+    if version > JSON_VERSION:
         raise ValueError(f"{path}: file version {doc.get('version')} is newer than this "
                          f"gesturegen reads ({JSON_VERSION}); upgrade gesturegen")
     try:
@@ -342,7 +454,7 @@ def read_keypoints(path):
     elif path.suffix.lower() == ".npz":
         kp, meta = _read_npz(path)
     elif path.suffix.lower() == ".json":
-        doc = _load_json(path)
+        doc = _read_own_json(path) or _load_json(path)
         if isinstance(doc, dict) and "people" in doc and "frames" not in doc:
             kp, meta = _read_openpose_frame(path, doc)[None], {"fps": DEFAULT_FPS}
         elif isinstance(doc, dict):

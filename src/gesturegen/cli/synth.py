@@ -99,6 +99,8 @@ def batch(ctx, in_dir, out_dir, fmt, model, jobs, overwrite, pattern, seed, size
     result = run_batch(in_dir, out_dir, model=model, fmt=fmt, jobs=jobs, overwrite=overwrite,
                        pattern=pattern, seed=seed, size=size, progress=not quiet)
     click.echo(result.summary(), err=True)
+    if result.interrupted:
+        ctx.exit(result.interrupted)  # 130 after SIGINT, 143 after SIGTERM, as shells report
     if result.failed:
         ctx.exit(1)
 
