@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 
 from gesturegen import audio  # noqa: E402
 from gesturegen.cli import main  # noqa: E402
-from gesturegen.config import ModelConfig  # noqa: E402
+from gesturegen.config import ModelConfig, bundle_hashes  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
 from gesturegen.train import build_generator, runs  # noqa: E402
 from gesturegen.train import quantize  # noqa: E402
@@ -112,6 +112,8 @@ def test_quantized_generator_is_measured_in_pixels(tiny_copy, kind):
     assert not (folder / "generator_fp32.onnx").exists()
     if kind == "bf16":
         assert q["mean_px"] < 0.5 and (folder / "generator.onnx").stat().st_size < size
+    cfg.files = bundle_hashes(folder)  # as export does once the generator is final
+    cfg.save(folder / "model.json")
     kp, _ = load_model(folder).synthesize(np.zeros(40000, np.float32) + 0.01)
     assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
 

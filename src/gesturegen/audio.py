@@ -18,6 +18,7 @@ N_MELS = 80  # mel bands
 CLIP_FRAMES = 64  # pose frames in one training clip (4.27 s)
 CLIP_SAMPLES = 68267  # audio samples in one training clip (64 / 15 s at 16 kHz, rounded up)
 MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+MAX_SECONDS = 4 * 3600  # s; longer input is refused before decoding (4 h is 0.9 GB at 16 kHz)
 
 __all__ = [
     "SAMPLE_RATE", "FPS", "N_FFT", "WIN_LENGTH", "HOP_LENGTH", "F_MIN", "F_MAX", "N_MELS",
@@ -49,6 +50,32 @@ def validate_wave(wave, name: str = "audio") -> np.ndarray:
     return wave
 
 
+def check_duration(frames: int, sample_rate: int, name: str) -> None:
+    """Refuse audio longer than MAX_SECONDS before it is decoded and resampled."""
+    if frames > MAX_SECONDS * sample_rate:
+        raise ValueError(
+            f"{name}: audio is {frames / sample_rate / 3600:.1f} h long ({frames} samples at "
+            f"{sample_rate} Hz), over the limit of {MAX_SECONDS / 3600:g} h; cut it into parts")
+
+
+def truncation_note(path: str) -> str:
+    """' (the file is truncated: ...)' for a RIFF/WAV whose header promises more bytes than
+    the file holds, else ''; tells a cut-off download from a really short recording."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+        size = os.path.getsize(path)
+    except OSError:
+        return ""
+    if len(head) < 12 or head[:4] not in (b"RIFF", b"RF64") or head[8:12] != b"WAVE":
+        return ""
+    promised = int.from_bytes(head[4:8], "little") + 8
+    if head[:4] == b"RIFF" and promised > size:
+        return (f" (the file is truncated: its header promises {promised} bytes, the file "
+                f"has {size}; re-copy or re-export it)")
+    return ""
+
+
 def _read(path: str) -> tuple[np.ndarray, int]:
     """Read any file libsndfile understands as (frames, channels) float32 plus its rate."""
     import soundfile as sf  # runtime dependency; imported here to keep `import gesturegen` light
@@ -63,8 +90,8 @@ def _read(path: str) -> tuple[np.ndarray, int]:
         data, sr = sf.read(path, dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as e:
         reason = getattr(e, "error_string", None) or str(e)  # libsndfile's text, without the path
-        raise ValueError(
-            f"{path}: not readable as audio ({reason}); use wav, flac, ogg or mp3") from e
+        raise ValueError(f"{path}: not readable as audio ({reason}){truncation_note(path)}; "
+                         f"use wav, flac, ogg or mp3") from e
     return data, int(sr)
 
 
@@ -76,13 +103,14 @@ def load_audio(path) -> np.ndarray:
     data, sr = _read(path)
     if data.size == 0:
         raise ValueError(f"{path}: audio file holds no samples")
+    check_duration(data.shape[0], sr, path)  # before resampling multiplies it
     if not np.all(np.isfinite(data)):
         raise ValueError(f"{path}: audio has NaN or Inf samples; re-export the file")
     # Check length before resampling so a tiny file gets the duration message, not a soxr error.
     if data.shape[0] * FPS < sr:
         raise ValueError(
             f"{path}: audio is {data.shape[0] / sr:.4f} s long, shorter than one pose frame "
-            f"(1/{FPS} s); give a longer file")
+            f"(1/{FPS} s){truncation_note(path)}; give a longer file")
     mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
     if sr != SAMPLE_RATE:
         mono = soxr.resample(mono, sr, SAMPLE_RATE, quality="HQ")

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+import math
+import re
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+
+from gesturegen import audio
 
 FORMAT = "gesturegen-model"
 FORMAT_VERSION = 1  # bump on any change the runtime of an older version could misread
@@ -21,6 +26,17 @@ TEMPLATE_KINDS = ("bp", "vae", "none")
 QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
 CLIP_FRAMES = 64  # training clip length, frames (4.27 s at 15 fps)
+BUNDLE_FILES = (GENERATOR_FILE, ENCODER_FILE, DECODER_FILE, TEMPLATES_FILE)  # hashed ones
+# Bounds on what a bundle may ask of the runtime; far beyond any real model, well below
+# what would exhaust memory or overflow float32.
+MAX_FPS = 60  # frames/s
+MAX_WINDOW_SECONDS = 600.0  # s per generator pass
+MIN_WINDOW_SECONDS = 1.0  # s
+MAX_PIXELS = 1e5  # px, bound on |mean|, std and the anchor
+MAX_SCALE = 100.0
+MAX_CANVAS = 8192  # px per side
+MAX_TEMPLATE_DIM = 1024
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
 
 @dataclass
@@ -77,6 +93,7 @@ class ModelConfig:
     metrics: dict = field(default_factory=dict)  # evaluation figures, free form
     export: dict = field(default_factory=dict)  # exporter versions, parity figures
     description: str = ""
+    files: dict = field(default_factory=dict)  # bundle file name -> sha256 (empty: unchecked)
 
     def __post_init__(self):
         self.validate()
@@ -101,8 +118,55 @@ class ModelConfig:
             raise ValueError("a model with templates needs template_dim >= 1")
         if self.num_landmarks != 121 or self.layout != "openpose-137":
             raise ValueError(f"layout {self.layout}/{self.num_landmarks} is not supported")
-        if self.window.overlap * 2 >= self.window.seconds:
-            raise ValueError("window overlap must be less than half the window")
+        self._validate_ranges()
+        self._validate_front_end()
+        self._validate_window()
+        bad = {k: v for k, v in self.files.items()
+               if k not in BUNDLE_FILES or not isinstance(v, str) or not _SHA256.match(v)}
+        if bad:
+            raise ValueError(f"files: {sorted(bad)} must be bundle files "
+                             f"({', '.join(BUNDLE_FILES)}) with 64-digit hex sha256 values")
+
+    def _validate_ranges(self) -> None:
+        mean, std = np.asarray(self.mean, np.float64), np.asarray(self.std, np.float64)
+        if not np.all(np.abs(mean) <= MAX_PIXELS):  # NaN fails too
+            raise ValueError(f"stats mean must be finite and within +-{MAX_PIXELS:g} px")
+        if not np.all((std > 0) & (std <= MAX_PIXELS)):
+            raise ValueError(f"stats std must be positive and at most {MAX_PIXELS:g} px")
+        _check_range("stats scale_factor", self.scale_factor, 0, MAX_SCALE, low_open=True)
+        for name, v in zip(("width", "height"), self.canvas):
+            _check_range(f"canvas {name}", v, 16, MAX_CANVAS)
+        for name, v in zip(("x", "y"), self.anchor):
+            _check_range(f"anchor {name}", v, -MAX_PIXELS, MAX_PIXELS)
+        if self.template_kind != "none":
+            _check_range("template dim", self.template_dim, 1, MAX_TEMPLATE_DIM)
+        if self.num_templates < 0:
+            raise ValueError(f"template count must be >= 0, got {self.num_templates}")
+
+    def _validate_front_end(self) -> None:
+        """The runtime's audio front end is fixed: a bundle must ask for exactly that."""
+        if self.sample_rate != audio.SAMPLE_RATE:
+            raise ValueError(f"sample_rate is {self.sample_rate} but the runtime's front end "
+                             f"runs at {audio.SAMPLE_RATE} Hz only; re-export the model")
+        _check_range("fps", self.fps, 1, MAX_FPS)
+        if self.fps != int(self.fps):
+            raise ValueError(f"fps must be a whole number, got {self.fps}")
+        fixed = MelConfig()
+        for f in fields(MelConfig):
+            if getattr(self.mel, f.name) != getattr(fixed, f.name):
+                raise ValueError(f"mel.{f.name} is {getattr(self.mel, f.name)!r} but the "
+                                 f"runtime's mel front end is fixed at "
+                                 f"{getattr(fixed, f.name)!r}; this model needs another "
+                                 f"front end")
+
+    def _validate_window(self) -> None:
+        w = self.window
+        _check_range("window seconds", w.seconds, MIN_WINDOW_SECONDS, MAX_WINDOW_SECONDS)
+        _check_range("window overlap", w.overlap, 0, w.seconds / 2, high_open=True)
+        frames = round(w.seconds * self.fps)
+        _check_range("window min_frames", w.min_frames, 1, frames)
+        if int(w.min_frames) != w.min_frames:
+            raise ValueError(f"window min_frames must be a whole number, got {w.min_frames}")
 
     @property
     def mean_2x121(self) -> np.ndarray:
@@ -144,6 +208,7 @@ class ModelConfig:
             "training": self.training,
             "metrics": self.metrics,
             "export": self.export,
+            "files": dict(sorted(self.files.items())),
         }
 
     @classmethod
@@ -178,8 +243,9 @@ class ModelConfig:
                 norm=d.get("norm", "IN*"), quantize=d.get("quantize", "none"),
                 window=WindowConfig(**d.get("window", {})), training=d.get("training", {}),
                 metrics=d.get("metrics", {}), export=d.get("export", {}),
+                files=dict(d.get("files", {})),
             )
-        except (KeyError, TypeError) as e:
+        except (KeyError, TypeError, OverflowError) as e:
             raise ValueError(f"{source}: model config is missing or has a bad field: {e}") from e
         except ValueError as e:
             raise ValueError(f"{source}: {e}") from e
@@ -201,6 +267,44 @@ class ModelConfig:
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: model config is not valid JSON ({e})") from e
         return cls.from_dict(d, source=str(path))
+
+
+def _check_range(name: str, value, low, high, low_open=False, high_open=False) -> None:
+    ok = isinstance(value, (int, float, np.number)) and math.isfinite(value) and (
+        (value > low if low_open else value >= low) and (value < high if high_open else
+                                                         value <= high))
+    if not ok:
+        lo, hi = "(" if low_open else "[", ")" if high_open else "]"
+        raise ValueError(f"{name} is {value!r}, outside the range {lo}{low:g}, {high:g}{hi} "
+                         f"the runtime supports")
+
+
+def file_sha256(path) -> str:
+    """sha256 hex digest of a file, read in 1 MB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def bundle_hashes(folder) -> dict:
+    """{file name: sha256} of the bundle files present in `folder`, for model.json."""
+    folder = Path(folder)
+    return {name: file_sha256(folder / name) for name in BUNDLE_FILES
+            if (folder / name).is_file()}
+
+
+def check_hashes(folder, cfg: ModelConfig) -> None:
+    """ValueError naming the first bundle file whose sha256 differs from model.json's record.
+
+    Bundles written before hashes were recorded have none and are not checked. A file that
+    is absent is not checked here: whether the model needs it is the runtime's question."""
+    for name, want in cfg.files.items():
+        path = Path(folder) / name
+        if path.is_file() and file_sha256(path) != want:
+            raise ValueError(f"{path}: sha256 differs from the one {CONFIG_FILE} records; the "
+                             f"file is damaged or was changed: copy or re-export the bundle")
 
 
 def default_anchor(mean_global: np.ndarray, scale_factor: float,

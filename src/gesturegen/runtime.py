@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import sys
 from functools import lru_cache
@@ -12,13 +11,15 @@ import numpy as np
 
 from gesturegen import audio, skeleton, templates
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
-                               TEMPLATES_FILE, ModelConfig)
+                               TEMPLATES_FILE, ModelConfig, check_hashes, file_sha256)
 
 MODELS_DIR = Path(__file__).parent / "models"  # bundled models, one folder each
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
 EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
+MAX_AMPLITUDE = 1e3  # |sample| above this is not speech and overflows the float32 mel
+MAX_FADE_GAIN = 2.0  # the cross-fade scales motion by at most this (or 1 / this)
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "plan_windows", "crossfade_into"]
@@ -78,11 +79,7 @@ def get_session(path: Path, threads: int | None = None):
 
 @lru_cache(maxsize=8)
 def _file_sha256(path: str, mtime_ns: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> list[tuple]:
@@ -102,13 +99,49 @@ def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> 
 
 
 def crossfade_into(out: np.ndarray, chunk: np.ndarray, start: int, prev_end: int) -> None:
-    """Write `chunk` at `start` into `out`, blending linearly over [start, prev_end), the part
-    the previous window already wrote: its weight falls from 1 to 0 as the new one's rises."""
+    """Write `chunk` at `start` into `out`, blending over [start, prev_end), the part the
+    previous window already wrote: its weight w falls from 1 to 0 as the new one's rises.
+
+    A plain linear fade of two windows that move independently averages their motion out
+    (speed falls to sqrt(w^2 + (1-w)^2) of theirs, 0.71x mid-fade). Here the windows' means
+    over the overlap are faded linearly and their deviations from those means are faded and
+    scaled by 1 / sqrt(w^2 + (1-w)^2), then by a per-point gain that peaks mid-fade and
+    makes the mean squared velocity over the overlap that of the frames on either side
+    (a window's own edge frames move faster than its middle, so they are not the target)."""
     n = max(0, min(prev_end - start, len(chunk)))
     if n:
-        w = ((np.arange(n, dtype=np.float32) + 0.5) / n)[:, None, None]
-        out[start:start + n] = out[start:start + n] * (1 - w) + chunk[:n] * w
+        a, b = out[start:start + n].astype(np.float64), chunk[:n].astype(np.float64)
+        w = ((np.arange(n) + 0.5) / n)[:, None, None]
+        mean_a, mean_b = a.mean(axis=0), b.mean(axis=0)
+        base = (1 - w) * mean_a + w * mean_b + ((1 - w) * (a - mean_a) + w * (b - mean_b)) / (
+            np.sqrt(w ** 2 + (1 - w) ** 2))
+        bump = np.sin(np.pi * w) ** 2 * (base - ((1 - w) * mean_a + w * mean_b))
+        target = (_mean_sq_speed(out[max(0, start - n):start + 1], a)
+                  + _mean_sq_speed(chunk[n - 1:2 * n], b)) / 2
+        out[start:start + n] = base + _bump_gain(base, bump, target) * bump
     out[start + n:start + len(chunk)] = chunk[n:]
+
+
+def _mean_sq_speed(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Mean squared velocity per point (over time, x and y) of (T, 2, P) frames."""
+    x = np.asarray(x if len(x) > 2 else fallback, dtype=np.float64)
+    return np.mean(np.diff(x, axis=0) ** 2, axis=(0, 1)) if len(x) > 1 else np.zeros(x.shape[2])
+
+
+def _bump_gain(base: np.ndarray, bump: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """k per point with mean |d(base + k bump)/dt|^2 = target, the root nearest 0, clipped
+    so the faded deviations are scaled by at most MAX_FADE_GAIN (or 1 / MAX_FADE_GAIN)."""
+    if len(base) < 2:
+        return np.zeros(base.shape[2])
+    u, z = np.diff(base, axis=0), np.diff(bump, axis=0)
+    qa, qb, qc = (np.mean(x * y, axis=(0, 1)) for x, y in ((z, z), (u, z), (u, u)))
+    disc = qb ** 2 - qa * (qc - target)  # of qa k^2 + 2 qb k + qc - target = 0
+    root = np.sqrt(np.maximum(disc, 0.0))
+    lo, hi = -qb - root, -qb + root
+    k = np.where(np.abs(lo) < np.abs(hi), lo, hi)  # no real root: -qb, the closest speed
+    safe = qa > 1e-12 * np.maximum(qc, 1e-30)
+    k = np.divide(k, qa, out=np.zeros_like(qa), where=safe)
+    return np.clip(k, 1 / MAX_FADE_GAIN - 1, MAX_FADE_GAIN - 1)
 
 
 def _read_streaming(path: str) -> np.ndarray:
@@ -138,6 +171,19 @@ def _read_streaming(path: str) -> np.ndarray:
     return audio.validate_wave(out[:n], path)
 
 
+def _fit_length(wave: np.ndarray, frames: int, rate: int) -> np.ndarray:
+    """Trim (or pad by a few samples) a resampled wave so it has the pose frames of its
+    source, floor(frames * fps / rate); resampling rounds the length and can add one."""
+    if not rate or rate == audio.SAMPLE_RATE:
+        return wave
+    k = frames * audio.FPS // rate
+    lo = -(-k * audio.SAMPLE_RATE // audio.FPS)  # fewest samples giving k frames
+    hi = -(-(k + 1) * audio.SAMPLE_RATE // audio.FPS) - 1  # most samples giving k frames
+    if len(wave) > hi:
+        return wave[:hi]
+    return np.pad(wave, (0, lo - len(wave))) if len(wave) < lo else wave
+
+
 def read_wave(audio_or_path) -> tuple[np.ndarray, str | None]:
     """A path or a 16 kHz mono wave -> (validated float32 wave, file name or None)."""
     if isinstance(audio_or_path, (str, os.PathLike)):
@@ -145,12 +191,23 @@ def read_wave(audio_or_path) -> tuple[np.ndarray, str | None]:
         try:
             import soundfile as sf
 
-            seconds = sf.info(path).duration
+            info = sf.info(path)
+            seconds, frames, rate = info.duration, info.frames, info.samplerate
         except Exception:  # unreadable: let load_audio say why in its words
-            seconds = 0
+            seconds, frames, rate = 0, 0, 0
+        if rate:
+            audio.check_duration(frames, rate, path)  # before decoding a day of audio
         wave = _read_streaming(path) if seconds > STREAM_SECONDS else audio.load_audio(path)
-        return wave, os.path.basename(path)
-    return audio.validate_wave(audio_or_path, "audio"), None
+        return _check_amplitude(_fit_length(wave, frames, rate), path), os.path.basename(path)
+    return _check_amplitude(audio.validate_wave(audio_or_path, "audio"), "audio"), None
+
+
+def _check_amplitude(wave: np.ndarray, name: str) -> np.ndarray:
+    peak = float(np.max(np.abs(wave)))
+    if peak > MAX_AMPLITUDE:
+        raise ValueError(f"{name}: audio peaks at {peak:.3g}, far outside the [-1, 1] of "
+                         f"speech audio (limit {MAX_AMPLITUDE:g}); normalise the file")
+    return wave
 
 
 class Model:
@@ -161,13 +218,28 @@ class Model:
         self.threads = threads
         self.config = ModelConfig.load(self.folder / CONFIG_FILE)
         self._check_files()
+        check_hashes(self.folder, self.config)
         self.templates = self._load_templates()
         self._generator = get_session(self.folder / GENERATOR_FILE, threads)
-        self._inputs = {i.name for i in self._generator.get_inputs()}
-        missing = {"mel", "num_frames"} - self._inputs
+        self._inputs = {i.name: i.shape for i in self._generator.get_inputs()}
+        self._check_inputs()
+
+    def _check_inputs(self) -> None:
+        """The generator's inputs must be what model.json says it takes."""
+        path, cfg = self.folder / GENERATOR_FILE, self.config
+        missing = {"mel", "num_frames"} - set(self._inputs)
         if missing:
-            raise ValueError(f"{self.folder / GENERATOR_FILE}: generator lacks inputs "
-                             f"{sorted(missing)}; re-export it with `gesturegen export`")
+            raise ValueError(f"{path}: generator lacks inputs {sorted(missing)}; re-export it "
+                             f"with `gesturegen export`")
+        takes = "template" in self._inputs
+        if takes != (cfg.template_kind != "none"):
+            raise ValueError(f"{path}: the generator {'takes' if takes else 'takes no'} "
+                             f"template but {CONFIG_FILE} says template kind "
+                             f"{cfg.template_kind!r}; the bundle is inconsistent: re-export it")
+        dim = self._inputs["template"][-1] if takes else None
+        if isinstance(dim, int) and dim != cfg.template_dim:
+            raise ValueError(f"{path}: the generator takes {dim}-d templates but {CONFIG_FILE} "
+                             f"says dim {cfg.template_dim}; re-export the bundle")
 
     def _check_files(self) -> None:
         need = [GENERATOR_FILE]
@@ -185,7 +257,15 @@ class Model:
         path = self.folder / TEMPLATES_FILE
         if not path.is_file():
             return None
-        rows = np.load(path, allow_pickle=False).astype(np.float32)
+        try:
+            rows = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:  # pickles, NPZs, empty or cut files
+            raise ValueError(f"{path}: not a plain .npy array of templates ({e}); re-export "
+                             f"the bundle") from e
+        if not isinstance(rows, np.ndarray) or not np.issubdtype(rows.dtype, np.floating):
+            getattr(rows, "close", lambda: None)()  # an NPZ holds its file open
+            raise ValueError(f"{path}: not a .npy float array of templates; re-export the bundle")
+        rows = rows.astype(np.float32)
         if rows.ndim != 2 or rows.shape[1] != self.config.template_dim:
             raise ValueError(f"{path}: templates must be (N, {self.config.template_dim}), "
                              f"got {rows.shape}")
@@ -266,6 +346,9 @@ class Model:
             raise ValueError(
                 f"{name or 'example'}: a template example needs at least "
                 f"{templates.CLIP_FRAMES} frames, this clip has {len(keypoints)}")
+        if not np.any(keypoints[:, skeleton.NECK, 2] > 0):
+            raise ValueError(f"{name or 'example'}: no frame of this clip has a detected "
+                             f"person (neck confidence 0 throughout); give a clip with one")
         poses = keypoints_to_model_space(keypoints, self.config)
         vec = templates.from_example(poses, self.encode_template)
         meta = {"mode": "example", "example": name, "example_frames": len(keypoints)}
@@ -284,8 +367,11 @@ class Model:
                  "num_frames": np.array([need], dtype=np.int64)}
         if "template" in self._inputs:
             feeds["template"] = np.asarray(vector, dtype=np.float32).reshape(1, -1)
-        poses = self._generator.run(["poses"], feeds)[0]
-        return poses[0, :frames]
+        poses = self._generator.run(["poses"], feeds)[0][0, :frames]
+        if not np.all(np.isfinite(poses)):  # a damaged model, or input out of range
+            raise ValueError(f"{self.folder / GENERATOR_FILE}: the generator returned NaN or "
+                             f"Inf poses for this audio; check the input and the bundle")
+        return poses
 
     def generate(self, wave: np.ndarray, vector, progress: bool = False) -> np.ndarray:
         """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long."""

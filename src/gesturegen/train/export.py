@@ -23,7 +23,7 @@ from torch import nn
 
 from gesturegen import audio
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
-                               TEMPLATES_FILE, ModelConfig, model_card)
+                               TEMPLATES_FILE, ModelConfig, bundle_hashes, model_card)
 
 OPSET = 18
 PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
@@ -277,6 +277,7 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
 
         report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
     cfg.export = report
+    cfg.files = bundle_hashes(tmp)  # checked at every load
     cfg.save(tmp / CONFIG_FILE)
     sizes = {p.name: p.stat().st_size for p in tmp.iterdir()}
     (tmp / "README.md").write_text(model_card(cfg, sizes))
