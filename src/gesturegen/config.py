@@ -34,7 +34,7 @@ MAX_WINDOW_SECONDS = 600.0  # s per generator pass
 MIN_WINDOW_SECONDS = 1.0  # s
 MAX_PIXELS = 1e5  # px, bound on |mean|, std and the anchor
 MAX_SCALE = 100.0
-MAX_CANVAS = 8192  # px per side
+MAX_CANVAS = 8192  # px per side of any canvas or frame (a 100000 px square would be 15 GB)
 MAX_TEMPLATE_DIM = 1024
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 

@@ -205,7 +205,8 @@ def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
         cmd += ["-i", wav]
     cmd += ["-map", "0:v:0"] + (["-map", "1:a:0"] if wav else [])
     cmd += X264_ARGS + (AAC_ARGS if wav else [])
-    return cmd + ["-fps_mode", "passthrough", "-movflags", "+faststart", "-f", "mp4", tmp_out]
+    return cmd + ["-fps_mode", "passthrough", "-movflags", "+faststart", "-f", "mp4",
+                  os.path.abspath(tmp_out)]  # absolute: a path starting with '-' is no option
 
 
 def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAULT_SIZE,
