@@ -168,7 +168,7 @@ def test_resume_redoes_incomplete_outputs_and_removes_temporaries(tmp_path):
 
 
 def test_resume_checks_npz_and_mp4_outputs(tmp_path):
-    from gesturegen.writers import output_state
+    from gesturegen.resume import output_state
 
     (tmp_path / "t.npz").write_bytes(b"PK\x03\x04 truncated")
     assert output_state(tmp_path / "t.npz", "npz") == "incomplete"
@@ -264,3 +264,19 @@ def test_workers_die_with_a_killed_parent(tmp_path):
     proc.kill()
     proc.wait(timeout=WAIT)
     assert _gone(workers, wait=10), "workers outlived their parent"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_killed_worker_fails_its_file_and_the_batch_goes_on(tmp_path):
+    proc, out, files = _long_batch(tmp_path, files=6)
+    workers = [p for p in _children(proc.pid)
+               if b"resource_tracker" not in Path(f"/proc/{p}/cmdline").read_bytes()]
+    os.kill(workers[0], signal.SIGKILL)
+    try:
+        _, err = proc.communicate(timeout=WAIT * 3)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("batch did not finish after losing a worker")
+    assert proc.returncode == 1, err
+    assert f"{files - 1} written" in err and "1 failed" in err, err
+    assert "worker processing it stopped" in err

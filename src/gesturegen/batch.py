@@ -4,33 +4,20 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import multiprocessing
 import os
-import queue
-import signal
 import sys
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from gesturegen.pool import Interrupted, Pool, signals_raise
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif", ".opus")
 FORMAT_SUFFIX = {"json": ".json", "npz": ".npz", "mp4": ".mp4", "openpose": ""}
 SEED_MODULUS = 2 ** 31  # per-file seeds stay within what every RNG takes
 LOCK_FILE = ".gesturegen-batch.lock"  # in OUT_DIR while a batch writes there
-POLL_SECONDS = 0.2  # how often the parent looks at its workers and workers at their parent
-STOP_SECONDS = 3.0  # a stopped worker gets this long to clean up before it is killed
-EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, as shells do
 
 __all__ = ["find_audio", "file_seed", "output_path", "plan_outputs", "write_output",
            "run_batch", "BatchResult", "Interrupted"]
-
-
-class Interrupted(BaseException):
-    """SIGINT or SIGTERM arrived; `code` is the exit status (130 or 143)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.code = EXIT_CODES.get(signum, 128 + signum)
 
 
 def _hidden(rel: Path) -> bool:
@@ -168,9 +155,9 @@ def _message(e: BaseException) -> str:
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
-def _one(task: tuple) -> tuple:
-    """Worker: synthesize one file. Returns (rel, None) or (rel, error message)."""
-    model_dir, src, dst, rel, seed, size = task
+def _one(task: tuple) -> str | None:
+    """Worker: synthesize one file. Returns None, or the error message."""
+    model_dir, src, dst, _, seed, size = task
     try:
         if _key(src) != src.encode("utf-8", "replace"):
             raise ValueError("the file name is not valid UTF-8, which the audio reader "
@@ -182,13 +169,13 @@ def _one(task: tuple) -> tuple:
         keypoints, meta = model.synthesize(wave, seed=seed, size=size)
         meta["audio"]["file"] = name
         write_output(dst, keypoints, meta, audio=wave)
-        return rel, None
+        return None
     except Exception as e:  # noqa: BLE001 - whatever fails, it is this file's failure line
-        return rel, _message(e)
+        return _message(e)
 
 
 def _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size, result):
-    from gesturegen.writers import output_state
+    from gesturegen.resume import output_state
 
     plan, refused = plan_outputs(find_audio(in_dir, pattern), out_dir, fmt)
     result.failed += [(display(rel), msg) for rel, msg in refused]
@@ -248,14 +235,14 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
     """
     from gesturegen.config import CONFIG_FILE, ModelConfig
     from gesturegen.runtime import resolve_model_dir
-    from gesturegen.writers import remove_stale_temporaries
+    from gesturegen.resume import remove_stale_temporaries
 
     model_dir = str(resolve_model_dir(model))
     ModelConfig.load(Path(model_dir) / CONFIG_FILE)  # fail early, before any worker starts
     _check_folders(in_dir, out_dir)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     result = BatchResult()
-    with output_lock(out_dir), _signals_raise():
+    with output_lock(out_dir), signals_raise():
         try:
             remove_stale_temporaries(out_dir)  # left by a killed run; ours alone while locked
             tasks = _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size,
@@ -284,142 +271,9 @@ def _collect(tasks, jobs, progress, result) -> None:
             bar.close()
 
 
-@contextlib.contextmanager
-def _signals_raise():
-    """SIGINT and SIGTERM raise Interrupted in the main thread while the batch runs."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread
-        return
-
-    def handler(signum, frame):
-        raise Interrupted(signum)
-
-    old = {s: signal.signal(s, handler) for s in EXIT_CODES}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def _execute(tasks, jobs: int):
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
-            yield _one(task)
+            yield task[3], _one(task)
         return
-    yield from _Pool(min(jobs, len(tasks))).run(tasks)
-
-
-class _Pool:
-    """Worker processes fed from one queue. Unlike concurrent.futures, it can stop at once
-    (queued files are dropped, running ones cut short and cleaned up) and it says which file
-    a crashed worker held, then replaces the worker."""
-
-    def __init__(self, jobs: int):
-        # spawn: workers start clean (no onnxruntime thread pools inherited through fork)
-        self.ctx = multiprocessing.get_context("spawn")
-        self.jobs = jobs
-        self.workers: dict = {}  # pid -> process
-        self.held: dict = {}  # pid -> relative path of the file that worker is on
-
-    def _start(self) -> None:
-        p = self.ctx.Process(target=_worker, args=(self.tasks, self.results, os.getpid()),
-                             daemon=True)
-        p.start()
-        self.workers[p.pid] = p
-
-    def run(self, tasks):
-        self.tasks, self.results = self.ctx.Queue(), self.ctx.Queue()
-        self.tasks.cancel_join_thread()  # never wait to flush files no one will take
-        for task in tasks:
-            self.tasks.put(task)
-        for _ in range(self.jobs):
-            self.tasks.put(None)
-        try:
-            for _ in range(self.jobs):
-                self._start()
-            pending = len(tasks)
-            while pending:
-                for rel, error in self._next():
-                    pending -= 1
-                    yield rel, error
-            for p in self.workers.values():
-                p.join(STOP_SECONDS)  # each has taken its stop sign and is exiting
-        finally:
-            self._stop()
-
-    def _next(self) -> list:
-        try:
-            kind, pid, rel, error = self.results.get(timeout=POLL_SECONDS)
-        except queue.Empty:
-            return self._reap()
-        if kind == "start":
-            self.held[pid] = rel
-            return []
-        if self.held.get(pid) != rel:
-            return []  # already reported as lost with its worker
-        del self.held[pid]
-        return [(rel, error)]
-
-    def _reap(self) -> list:
-        lost = []
-        for pid, p in list(self.workers.items()):
-            if p.exitcode is None or p.exitcode == 0:
-                continue
-            del self.workers[pid]
-            if pid in self.held:
-                lost.append((self.held.pop(pid), f"the worker processing it stopped (exit "
-                                                  f"status {p.exitcode}: killed or crashed)"))
-            self._start()
-        return lost
-
-    def _stop(self) -> None:
-        for p in self.workers.values():
-            if p.is_alive():
-                p.terminate()  # SIGTERM: the worker removes its temporaries and exits
-        for p in self.workers.values():
-            p.join(STOP_SECONDS)
-            if p.is_alive():
-                p.kill()
-                p.join(STOP_SECONDS)
-        self.results.close()
-        self.tasks.close()
-
-
-def _worker(tasks, results, parent: int) -> None:
-    """One job: take files until the queue says stop; exits when its parent dies."""
-    _worker_init(parent)
-    try:
-        while True:
-            task = tasks.get()
-            if task is None:
-                signal.signal(signal.SIGTERM, signal.SIG_DFL)  # done: exit quietly if stopped
-                return
-            results.put(("start", os.getpid(), task[3], None))
-            results.put(("done", os.getpid(), *_one(task)))
-    except KeyboardInterrupt:  # SIGTERM from the parent, after the temporaries are removed
-        sys.exit(EXIT_CODES[signal.SIGTERM])
-
-
-def _worker_init(parent: int) -> None:
-    # Each worker is one job on one core: keep numpy's BLAS from starting its own threads.
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_term)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-
-
-def _watch_parent(parent: int) -> None:
-    """A worker whose parent died (even by SIGKILL) stops, cleaning up as on SIGTERM."""
-    import _thread
-    import time
-
-    while os.getppid() == parent:
-        time.sleep(POLL_SECONDS)
-    _thread.interrupt_main(signal.SIGTERM)
-    time.sleep(STOP_SECONDS)
-    os._exit(EXIT_CODES[signal.SIGTERM])  # the main thread is stuck in native code
+    yield from Pool(min(jobs, len(tasks))).run(_one, [(t[3], t) for t in tasks])

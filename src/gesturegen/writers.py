@@ -42,85 +42,12 @@ __all__ = [
 ]
 
 
-_TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # _temp_name's
+TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # _temp_name's
 
 
 def _temp_name(path: Path, tag: str) -> Path:
     # Hidden sibling that keeps the extension, so ffmpeg/numpy/etc. sniff the right format.
     return path.with_name(f".{path.stem}.{tag}-{uuid.uuid4().hex[:8]}{path.suffix}")
-
-
-def remove_stale_temporaries(folder) -> list[Path]:
-    """Remove the temp files and folders atomic_path/atomic_dir left under `folder` when a
-    run was killed; only names of their own pattern are touched. Returns what was removed."""
-    removed = []
-    for root, dirs, files in os.walk(folder):
-        for name in dirs + files:
-            if _TEMP_NAME.match(name):
-                path = Path(root) / name
-                (shutil.rmtree(path, ignore_errors=True) if path.is_dir()
-                 else path.unlink(missing_ok=True))
-                removed.append(path)
-        dirs[:] = [d for d in dirs if not _TEMP_NAME.match(d)]
-    return removed
-
-
-def output_state(path, fmt: str) -> str:
-    """'missing', 'complete', 'incomplete' (redo it) or 'wrong-kind' (a file where a folder
-    belongs or the reverse) for an output a batch may resume from. The checks read only a
-    file's ends, so resuming over an hour-long output stays quick."""
-    path = Path(path)
-    if not path.exists():
-        return "missing"
-    if (fmt == "openpose") != path.is_dir():
-        return "wrong-kind"
-    try:
-        ok = _COMPLETE[fmt](path)
-    except (OSError, ValueError, zipfile.BadZipFile):
-        ok = False
-    return "complete" if ok else "incomplete"
-
-
-def _ends(path: Path, n: int = 64) -> tuple[bytes, bytes]:
-    with open(path, "rb") as fh:
-        head = fh.read(n)
-        fh.seek(max(0, path.stat().st_size - n))
-        return head, fh.read()
-
-
-def _json_complete(path: Path) -> bool:
-    head, tail = _ends(path)
-    return head.startswith(b'{"format": "' + JSON_FORMAT.encode()) and tail.rstrip().endswith(b"]}")
-
-
-def _npz_complete(path: Path) -> bool:
-    with zipfile.ZipFile(path) as z:  # the central directory is written last
-        return "pose.npy" in z.namelist()
-
-
-def _mp4_complete(path: Path) -> bool:
-    """An MP4 whose top-level boxes are whole and include the index (moov, written last)."""
-    with open(path, "rb") as fh:
-        if fh.read(8)[4:] != b"ftyp":
-            return False
-        fh.seek(0)
-        while True:
-            box = fh.read(8)
-            if len(box) < 8:
-                return False
-            size, kind = int.from_bytes(box[:4], "big"), box[4:]
-            if kind == b"moov":
-                return True
-            if size < 8 or fh.seek(size - 8, os.SEEK_CUR) > path.stat().st_size:
-                return False
-
-
-def _openpose_complete(path: Path) -> bool:
-    return any(True for _ in path.iterdir()) and _looks_like_openpose_folder(path)
-
-
-_COMPLETE = {"json": _json_complete, "npz": _npz_complete, "mp4": _mp4_complete,
-             "openpose": _openpose_complete}
 
 
 @contextlib.contextmanager
@@ -145,7 +72,7 @@ def atomic_path(path):
         raise
 
 
-def _looks_like_openpose_folder(path: Path) -> bool:
+def looks_like_openpose_folder(path: Path) -> bool:
     return all(p.is_file() and p.name.endswith("_keypoints.json") for p in path.iterdir())
 
 
@@ -159,7 +86,7 @@ def atomic_dir(path):
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{path}: exists and is not a folder; an OpenPose output is a folder")
-    if path.is_dir() and not _looks_like_openpose_folder(path):
+    if path.is_dir() and not looks_like_openpose_folder(path):
         raise ValueError(f"{path}: folder holds files other than *_keypoints.json; "
                          "choose an empty or new folder")
     path.parent.mkdir(parents=True, exist_ok=True)
