@@ -280,3 +280,19 @@ def test_a_killed_worker_fails_its_file_and_the_batch_goes_on(tmp_path):
     assert proc.returncode == 1, err
     assert f"{files - 1} written" in err and "1 failed" in err, err
     assert "worker processing it stopped" in err
+
+
+def _crash_on_b(task):
+    """Pool work for the test below: a native crash (no Python exception) on task 'b'."""
+    if task == "b":
+        os._exit(9)
+    return None
+
+
+def test_pool_reports_the_task_of_a_crashed_worker():
+    from gesturegen.pool import Pool
+
+    got = dict(Pool(2).run(_crash_on_b, [(k, k) for k in "abcd"]))
+    assert set(got) == set("abcd")
+    assert got["a"] is got["c"] is got["d"] is None
+    assert "exit status 9" in got["b"]

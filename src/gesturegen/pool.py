@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import multiprocessing
+import multiprocessing.connection as mp_connection
 import os
-import queue
 import signal
 import sys
 import threading
@@ -44,97 +45,104 @@ def signals_raise():
 
 
 class Pool:
-    """Worker processes fed from one queue. Unlike concurrent.futures, it can stop at once
-    (queued files are dropped, running ones cut short and cleaned up) and it says which file
-    a crashed worker held, then replaces the worker."""
+    """Worker processes, each fed one task at a time over its own pipe. Unlike
+    concurrent.futures, it can stop at once (queued tasks are dropped, running ones cut
+    short and cleaned up), and a worker that dies fails only the task it held: the parent
+    always knows which one, as it hands them out itself."""
 
     def __init__(self, jobs: int):
         # spawn: workers start clean (no onnxruntime thread pools inherited through fork)
         self.ctx = multiprocessing.get_context("spawn")
         self.jobs = jobs
-        self.workers: dict = {}  # pid -> process
-        self.held: dict = {}  # pid -> relative path of the file that worker is on
+        self.workers: dict = {}  # process sentinel -> (process, connection)
+        self.held: dict = {}  # process sentinel -> key of the task that worker is on
+        self.idle_deaths = 0
 
-    def _start(self) -> None:
-        p = self.ctx.Process(target=_worker, daemon=True,
-                             args=(self.work, self.tasks, self.results, os.getpid()))
+    def _start(self, work) -> None:
+        mine, theirs = self.ctx.Pipe()
+        p = self.ctx.Process(target=_worker, args=(work, theirs, os.getpid()), daemon=True)
         p.start()
-        self.workers[p.pid] = p
+        theirs.close()
+        self.workers[p.sentinel] = (p, mine)
 
     def run(self, work, tasks):
         """Yield (key, work(task)) for every (key, task) in tasks, in completion order; a task
         whose worker died yields (key, message). `work` must be a module-level function
         (workers are spawned) that returns its outcome rather than raise."""
-        self.work = work
-        self.tasks, self.results = self.ctx.Queue(), self.ctx.Queue()
-        self.tasks.cancel_join_thread()  # never wait to flush files no one will take
-        for item in tasks:
-            self.tasks.put(item)
-        for _ in range(self.jobs):
-            self.tasks.put(None)
+        todo = collections.deque(tasks)
+        pending = len(todo)
         try:
-            for _ in range(self.jobs):
-                self._start()
-            pending = len(tasks)
+            for _ in range(min(self.jobs, pending)):
+                self._start(work)
             while pending:
-                for done in self._next():
+                self._feed(todo)
+                for done in self._wait(work, todo):
                     pending -= 1
                     yield done
-            for p in self.workers.values():
-                p.join(STOP_SECONDS)  # each has taken its stop sign and is exiting
+            for _, conn in self.workers.values():
+                conn.send(None)  # stop sign: exit normally
         finally:
             self._stop()
 
-    def _next(self) -> list:
-        try:
-            kind, pid, rel, outcome = self.results.get(timeout=POLL_SECONDS)
-        except queue.Empty:
-            return self._reap()
-        if kind == "start":
-            self.held[pid] = rel
-            return []
-        if self.held.get(pid) != rel:
-            return []  # already reported as lost with its worker
-        del self.held[pid]
-        return [(rel, outcome)]
+    def _feed(self, todo) -> None:
+        for sentinel, (_, conn) in self.workers.items():
+            if todo and sentinel not in self.held:
+                key, task = todo.popleft()
+                self.held[sentinel] = key
+                conn.send(task)
 
-    def _reap(self) -> list:
-        lost = []
-        for pid, p in list(self.workers.items()):
-            if p.exitcode is None or p.exitcode == 0:
-                continue
-            del self.workers[pid]
-            if pid in self.held:
-                lost.append((self.held.pop(pid), f"the worker processing it stopped (exit "
-                                                  f"status {p.exitcode}: killed or crashed)"))
-            self._start()
-        return lost
+    def _wait(self, work, todo) -> list:
+        busy = {self.workers[s][1]: s for s in self.held}
+        ready = set(mp_connection.wait(list(busy) + list(self.workers), POLL_SECONDS))
+        done = []
+        for conn in ready & set(busy):
+            with contextlib.suppress(EOFError, OSError):  # a dead worker: its sentinel says so
+                outcome = conn.recv()
+                done.append((self.held.pop(busy[conn]), outcome))
+        for sentinel in ready & set(self.workers):
+            p, conn = self.workers.pop(sentinel)
+            p.join()
+            conn.close()
+            if sentinel in self.held:
+                done.append((self.held.pop(sentinel), f"the worker processing it stopped "
+                                                      f"(exit status {p.exitcode}: killed or "
+                                                      f"crashed)"))
+            elif todo:  # died between tasks or while starting: do not respawn it forever
+                self.idle_deaths += 1
+                if self.idle_deaths > 2 * self.jobs:
+                    raise RuntimeError(f"worker processes keep dying outside any task (exit "
+                                       f"status {p.exitcode}); run with --jobs 1 to see why")
+            if todo or self.held:
+                self._start(work)
+        return done
 
     def _stop(self) -> None:
-        for p in self.workers.values():
-            if p.is_alive():
+        for sentinel, (p, conn) in self.workers.items():
+            conn.close()  # an idle worker reads EOF and exits
+            if p.is_alive() and sentinel in self.held:
                 p.terminate()  # SIGTERM: the worker removes its temporaries and exits
-        for p in self.workers.values():
+        for p, _ in self.workers.values():
             p.join(STOP_SECONDS)
             if p.is_alive():
                 p.kill()
                 p.join(STOP_SECONDS)
-        self.results.close()
-        self.tasks.close()
 
 
-def _worker(work, tasks, results, parent: int) -> None:
-    """One job: take tasks until the queue says stop; exits when its parent dies."""
+def _worker(work, conn, parent: int) -> None:
+    """One job: run the tasks the parent sends until it sends None or goes away."""
     _worker_init(parent)
     try:
         while True:
-            item = tasks.get()
-            if item is None:
+            try:
+                task = conn.recv()
+            except EOFError:
+                return  # the parent closed its end
+            if task is None:
                 signal.signal(signal.SIGTERM, signal.SIG_DFL)  # done: exit quietly if stopped
                 return
-            key, task = item
-            results.put(("start", os.getpid(), key, None))
-            results.put(("done", os.getpid(), key, work(task)))
+            conn.send(work(task))
+    except (BrokenPipeError, ConnectionResetError):
+        return  # the parent stopped while we worked
     except KeyboardInterrupt:  # SIGTERM from the parent, after the temporaries are removed
         sys.exit(EXIT_CODES[signal.SIGTERM])
 
