@@ -23,6 +23,7 @@ CLIP_FRAMES = 64  # pose frames in one training clip (4.27 s)
 CLIP_SAMPLES = 68267  # audio samples in one training clip (64 / 15 s at 16 kHz, rounded up)
 MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
 FFMPEG_BLOCK = 1 << 16  # bytes read from ffmpeg at a time (1 s of 16 kHz float32)
+MAX_SECONDS = 4 * 3600  # s; longer input is refused before decoding (4 h is 0.9 GB at 16 kHz)
 
 __all__ = [
     "SAMPLE_RATE", "FPS", "N_FFT", "WIN_LENGTH", "HOP_LENGTH", "F_MIN", "F_MAX", "N_MELS",
@@ -92,6 +93,7 @@ def _ffmpeg_decode(source, name: str, data: bytes | None = None) -> np.ndarray:
                 if not block:
                     break
                 buf += block
+                check_duration(len(buf) // 4, SAMPLE_RATE, name)  # a stream has no header
         finally:
             proc.stdout.close()
             rc = proc.wait()
@@ -101,7 +103,8 @@ def _ffmpeg_decode(source, name: str, data: bytes | None = None) -> np.ndarray:
             err.seek(0)
             lines = err.read().decode("utf-8", "replace").strip().splitlines()
             reason = lines[-1] if lines else f"exit status {rc}"
-            raise ValueError(f"{name}: not readable as audio or video ({reason}); give a "
+            raise ValueError(f"{name}: not readable as audio or video ({reason})"
+                             f"{truncation_note(url) if url != 'pipe:0' else ''}; give a "
                              f"file with an audio stream that ffmpeg decodes")
     wave = np.frombuffer(buf, dtype=np.float32, count=len(buf) // 4)
     if wave.size == 0:
@@ -119,6 +122,32 @@ def _feed(pipe, data: bytes) -> None:
             pipe.close()
         except OSError:
             pass
+
+
+def check_duration(frames: int, sample_rate: int, name: str) -> None:
+    """Refuse audio longer than MAX_SECONDS before it is decoded and resampled."""
+    if frames > MAX_SECONDS * sample_rate:
+        raise ValueError(
+            f"{name}: audio is {frames / sample_rate / 3600:.1f} h long ({frames} samples at "
+            f"{sample_rate} Hz), over the limit of {MAX_SECONDS / 3600:g} h; cut it into parts")
+
+
+def truncation_note(path: str) -> str:
+    """' (the file is truncated: ...)' for a RIFF/WAV whose header promises more bytes than
+    the file holds, else ''; tells a cut-off download from a really short recording."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+        size = os.path.getsize(path)
+    except OSError:
+        return ""
+    if len(head) < 12 or head[:4] not in (b"RIFF", b"RF64") or head[8:12] != b"WAVE":
+        return ""
+    promised = int.from_bytes(head[4:8], "little") + 8
+    if head[:4] == b"RIFF" and promised > size:
+        return (f" (the file is truncated: its header promises {promised} bytes, the file "
+                f"has {size}; re-copy or re-export it)")
+    return ""
 
 
 def _read_soundfile(source, name: str):
@@ -147,13 +176,14 @@ def _to_mono_16k(data: np.ndarray, sr: int, name: str) -> np.ndarray:
 
     if data.size == 0:
         raise ValueError(f"{name}: audio file holds no samples")
+    check_duration(data.shape[0], sr, name)  # before resampling multiplies it
     if not np.all(np.isfinite(data)):
         raise ValueError(f"{name}: audio has NaN or Inf samples; re-export the file")
     # Check length before resampling so a tiny file gets the duration message, not a soxr error.
     if data.shape[0] * FPS < sr:
         raise ValueError(
             f"{name}: audio is {data.shape[0] / sr:.4f} s long, shorter than one pose frame "
-            f"(1/{FPS} s); give a longer file")
+            f"(1/{FPS} s){truncation_note(name)}; give a longer file")
     mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
     if sr != SAMPLE_RATE:
         mono = soxr.resample(mono, sr, SAMPLE_RATE, quality="HQ")

@@ -1,8 +1,7 @@
-"""Bundle loading, onnxruntime sessions, overlapping windows with cross-fade, and synthesize."""
+"""Bundle loading and checks, onnxruntime sessions, reading audio, windowed synthesize."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import sys
 from functools import lru_cache
@@ -12,15 +11,17 @@ import numpy as np
 
 from gesturegen import audio, flow, skeleton, templates
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
-                               TEMPLATES_FILE, ModelConfig)
+                               TEMPLATES_FILE, ModelConfig, check_hashes, file_sha256)
 # Re-exported: callers have always found the resolver here.
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
+from gesturegen.windows import crossfade_into, plan_windows  # re-exported: part of the API
 
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
 EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
+MAX_AMPLITUDE = 1e3  # |sample| above this is not speech and overflows the float32 mel
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "find_models", "model_search_path", "plan_windows", "crossfade_into"]
@@ -60,37 +61,7 @@ def get_session(path: Path, threads: int | None = None):
 
 @lru_cache(maxsize=8)
 def _file_sha256(path: str, mtime_ns: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> list[tuple]:
-    """Cut [0, num_frames) into windows of `window` frames overlapping by at least `overlap`.
-
-    Starts are multiples of `align` frames so each starts on a whole audio sample. The last
-    window ends at num_frames and is at least `window` long, so no window is a short stub.
-    """
-    if num_frames <= window:
-        return [(0, num_frames)]
-    step = max(align, (window - overlap) // align * align)
-    starts = list(range(0, num_frames - window, step))
-    last = (num_frames - window) // align * align
-    if last > starts[-1]:
-        starts.append(last)
-    return [(s, s + window) for s in starts[:-1]] + [(starts[-1], num_frames)]
-
-
-def crossfade_into(out: np.ndarray, chunk: np.ndarray, start: int, prev_end: int) -> None:
-    """Write `chunk` at `start` into `out`, blending linearly over [start, prev_end), the part
-    the previous window already wrote: its weight falls from 1 to 0 as the new one's rises."""
-    n = max(0, min(prev_end - start, len(chunk)))
-    if n:
-        w = ((np.arange(n, dtype=np.float32) + 0.5) / n)[:, None, None]
-        out[start:start + n] = out[start:start + n] * (1 - w) + chunk[:n] * w
-    out[start + n:start + len(chunk)] = chunk[n:]
+    return file_sha256(path)
 
 
 def _read_streaming(path: str) -> np.ndarray:
@@ -120,6 +91,19 @@ def _read_streaming(path: str) -> np.ndarray:
     return audio.validate_wave(out[:n], path)
 
 
+def _fit_length(wave: np.ndarray, frames: int, rate: int) -> np.ndarray:
+    """Trim (or pad by a few samples) a resampled wave so it has the pose frames of its
+    source, floor(frames * fps / rate); resampling rounds the length and can add one."""
+    if not rate or rate == audio.SAMPLE_RATE:
+        return wave
+    k = frames * audio.FPS // rate
+    lo = -(-k * audio.SAMPLE_RATE // audio.FPS)  # fewest samples giving k frames
+    hi = -(-(k + 1) * audio.SAMPLE_RATE // audio.FPS) - 1  # most samples giving k frames
+    if len(wave) > hi:
+        return wave[:hi]
+    return np.pad(wave, (0, lo - len(wave))) if len(wave) < lo else wave
+
+
 def read_wave(audio_or_path, sample_rate: int | None = None) -> tuple[np.ndarray, str | None]:
     """Audio -> (validated float32 16 kHz mono wave, file name or None).
 
@@ -128,31 +112,44 @@ def read_wave(audio_or_path, sample_rate: int | None = None) -> tuple[np.ndarray
     """
     if isinstance(audio_or_path, np.ndarray) or isinstance(audio_or_path, (list, tuple)):
         if sample_rate is None:
-            return audio.validate_wave(audio_or_path, "audio"), None
-        return audio.resample(audio_or_path, sample_rate, "audio"), None
+            wave = audio.validate_wave(audio_or_path, "audio")
+        else:
+            wave = audio.resample(audio_or_path, sample_rate, "audio")
+        return _check_amplitude(wave, "audio"), None
     if sample_rate is not None:
         raise ValueError(f"sample_rate={sample_rate} is for arrays; a file gives its own rate, "
                          f"so leave sample_rate out")
     if isinstance(audio_or_path, (bytes, bytearray, memoryview)) or hasattr(audio_or_path, "read"):
         name = getattr(audio_or_path, "name", None)
         name = os.path.basename(name) if isinstance(name, str) else None
-        return audio.load_audio(audio_or_path), name
+        return _check_amplitude(audio.load_audio(audio_or_path), name or "audio"), name
     if not isinstance(audio_or_path, (str, os.PathLike)):
         raise ValueError(f"audio must be a path, bytes, a binary file object or a 1-D array, "
                          f"got {type(audio_or_path).__name__}")
     path = os.fspath(audio_or_path)
     if path == "-":
-        return audio.load_audio(path), None
-    seconds = 0
+        return _check_amplitude(audio.load_audio(path), "standard input"), None
+    seconds, frames, rate = 0, 0, 0
     if os.path.isfile(path):  # never probe a FIFO: it can be read only once
         try:
             import soundfile as sf
 
-            seconds = sf.info(path).duration
+            info = sf.info(path)
+            seconds, frames, rate = info.duration, info.frames, info.samplerate
         except Exception:  # not for libsndfile: load_audio decodes it with ffmpeg, streamed
-            seconds = 0
+            seconds, frames, rate = 0, 0, 0
+    if rate:
+        audio.check_duration(frames, rate, path)  # before decoding a day of audio
     wave = _read_streaming(path) if seconds > STREAM_SECONDS else audio.load_audio(path)
-    return wave, os.path.basename(path)
+    return _check_amplitude(_fit_length(wave, frames, rate), path), os.path.basename(path)
+
+
+def _check_amplitude(wave: np.ndarray, name: str) -> np.ndarray:
+    peak = float(np.max(np.abs(wave)))
+    if peak > MAX_AMPLITUDE:
+        raise ValueError(f"{name}: audio peaks at {peak:.3g}, far outside the [-1, 1] of "
+                         f"speech audio (limit {MAX_AMPLITUDE:g}); normalise the file")
+    return wave
 
 
 class Model:
@@ -163,16 +160,34 @@ class Model:
         self.threads = threads
         self.config = ModelConfig.load(self.folder / CONFIG_FILE)
         self._check_files()
+        check_hashes(self.folder, self.config)
         self.templates = self._load_templates()
         self._generator = get_session(self.folder / GENERATOR_FILE, threads)
-        self._inputs = {i.name for i in self._generator.get_inputs()}
+        self._inputs = {i.name: i.shape for i in self._generator.get_inputs()}
         self.flow = (flow.FlowSampler(self._generator, get_session(
             self.folder / flow.FEATURES_FILE, threads), self.config.flow)
             if self.config.model_kind == "flow" else None)  # an autoregressive flow bundle
-        missing = ({"z", "cond", "h", "c"} if self.flow else {"mel", "num_frames"}) - self._inputs
+        self._check_inputs()
+
+    def _check_inputs(self) -> None:
+        """The generator's inputs must be what model.json says it takes."""
+        path, cfg = self.folder / GENERATOR_FILE, self.config
+        missing = ({"z", "cond", "h", "c"} if self.flow else {"mel", "num_frames"}) \
+            - set(self._inputs)
         if missing:
-            raise ValueError(f"{self.folder / GENERATOR_FILE}: generator lacks inputs "
-                             f"{sorted(missing)}; re-export it with `gesturegen export`")
+            raise ValueError(f"{path}: generator lacks inputs {sorted(missing)}; re-export it "
+                             f"with `gesturegen export`")
+        if self.flow:
+            return  # a flow step takes no template
+        takes = "template" in self._inputs
+        if takes != (cfg.template_kind != "none"):
+            raise ValueError(f"{path}: the generator {'takes' if takes else 'takes no'} "
+                             f"template but {CONFIG_FILE} says template kind "
+                             f"{cfg.template_kind!r}; the bundle is inconsistent: re-export it")
+        dim = self._inputs["template"][-1] if takes else None
+        if isinstance(dim, int) and dim != cfg.template_dim:
+            raise ValueError(f"{path}: the generator takes {dim}-d templates but {CONFIG_FILE} "
+                             f"says dim {cfg.template_dim}; re-export the bundle")
 
     def _check_files(self) -> None:
         need = [GENERATOR_FILE]
@@ -192,7 +207,15 @@ class Model:
         path = self.folder / TEMPLATES_FILE
         if not path.is_file():
             return None
-        rows = np.load(path, allow_pickle=False).astype(np.float32)
+        try:
+            rows = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:  # pickles, NPZs, empty or cut files
+            raise ValueError(f"{path}: not a plain .npy array of templates ({e}); re-export "
+                             f"the bundle") from e
+        if not isinstance(rows, np.ndarray) or not np.issubdtype(rows.dtype, np.floating):
+            getattr(rows, "close", lambda: None)()  # an NPZ holds its file open
+            raise ValueError(f"{path}: not a .npy float array of templates; re-export the bundle")
+        rows = rows.astype(np.float32)
         if rows.ndim != 2 or rows.shape[1] != self.config.template_dim:
             raise ValueError(f"{path}: templates must be (N, {self.config.template_dim}), "
                              f"got {rows.shape}")
@@ -278,6 +301,9 @@ class Model:
             raise ValueError(
                 f"{name or 'example'}: a template example needs at least "
                 f"{templates.CLIP_FRAMES} frames, this clip has {len(keypoints)}")
+        if not np.any(keypoints[:, skeleton.NECK, 2] > 0):
+            raise ValueError(f"{name or 'example'}: no frame of this clip has a detected "
+                             f"person (neck confidence 0 throughout); give a clip with one")
         poses = keypoints_to_model_space(keypoints, self.config)
         vec = templates.from_example(poses, self.encode_template)
         meta = {"mode": "example", "example": name, "example_frames": len(keypoints)}
@@ -296,8 +322,11 @@ class Model:
                  "num_frames": np.array([need], dtype=np.int64)}
         if "template" in self._inputs:
             feeds["template"] = np.asarray(vector, dtype=np.float32).reshape(1, -1)
-        poses = self._generator.run(["poses"], feeds)[0]
-        return poses[0, :frames]
+        poses = self._generator.run(["poses"], feeds)[0][0, :frames]
+        if not np.all(np.isfinite(poses)):  # a damaged model, or input out of range
+            raise ValueError(f"{self.folder / GENERATOR_FILE}: the generator returned NaN or "
+                             f"Inf poses for this audio; check the input and the bundle")
+        return poses
 
     def generate(self, wave: np.ndarray, vector, progress: bool = False) -> np.ndarray:
         """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long."""

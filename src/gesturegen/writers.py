@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import numpy as np
 
 NUM_KEYPOINTS = 137  # BODY_25 + face 70 + left hand 21 + right hand 21
 DEFAULT_FPS = 15.0  # frames/s assumed where a file does not say (OpenPose folders)
+MAX_STREAM_FRAMES = 15 * 3600 * 24  # frames read line by line: a day at 15 fps
 JSON_CHUNK_FRAMES = 900  # frames turned into Python lists at a time (1 min at 15 fps)
 XY_DECIMALS = 2  # pixel coordinates in JSON: 0.01 px is far below what anyone can see
 C_DECIMALS = 3  # confidences in JSON
@@ -40,6 +42,9 @@ __all__ = [
 ]
 
 
+TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # _temp_name's
+
+
 def _temp_name(path: Path, tag: str) -> Path:
     # Hidden sibling that keeps the extension, so ffmpeg/numpy/etc. sniff the right format.
     return path.with_name(f".{path.stem}.{tag}-{uuid.uuid4().hex[:8]}{path.suffix}")
@@ -58,13 +63,16 @@ def atomic_path(path):
     try:
         yield str(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            raise OSError(e.errno, f"{path}: cannot write it, the disk is full; free some "
+                                   f"space or write elsewhere") from e
         raise
 
 
-def _looks_like_openpose_folder(path: Path) -> bool:
+def looks_like_openpose_folder(path: Path) -> bool:
     return all(p.is_file() and p.name.endswith("_keypoints.json") for p in path.iterdir())
 
 
@@ -78,7 +86,7 @@ def atomic_dir(path):
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{path}: exists and is not a folder; an OpenPose output is a folder")
-    if path.is_dir() and not _looks_like_openpose_folder(path):
+    if path.is_dir() and not looks_like_openpose_folder(path):
         raise ValueError(f"{path}: folder holds files other than *_keypoints.json; "
                          "choose an empty or new folder")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,6 +236,33 @@ def _load_json(path: Path):
             return json.load(fh)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from e
+    except RecursionError as e:
+        raise ValueError(f"{path}: JSON is nested too deeply to be a keypoint file") from e
+
+
+def _read_own_json(path: Path):
+    """A gesturegen JSON as _write_json lays it out (header line, one frame per line), read
+    frame by frame into one float32 array; None for any other layout (read it whole)."""
+    with open(path, encoding="utf-8") as fh:
+        try:
+            first = fh.readline(1 << 20)  # our header line is a few kB
+            if not (first.startswith('{"format": "' + JSON_FORMAT + '"')
+                    and first.endswith(",\n") and fh.readline(64) == ' "frames": [\n'):
+                return None
+            doc = json.loads(first[:-2] + "}")
+            count = doc.get("num_frames")
+            if not isinstance(count, int) or not 0 < count <= MAX_STREAM_FRAMES:
+                return None
+            kp = np.empty((count, NUM_KEYPOINTS, 3), dtype=np.float32)
+            for i in range(count):
+                line = fh.readline()
+                kp[i] = json.loads(line[1:] if i else line)
+            if fh.readline().strip() != "]}" or fh.read().strip():
+                return None
+        except (ValueError, TypeError, RecursionError):  # UnicodeDecodeError too
+            return None  # not our layout after all: the whole-file reader says what is wrong
+    doc["frames"] = kp
+    return doc
 
 
 def _read_gesturegen_json(path: Path, doc: dict):
@@ -235,7 +270,11 @@ def _read_gesturegen_json(path: Path, doc: dict):
         raise ValueError(f"{path}: not a gesturegen keypoint file (format {doc.get('format')!r})")
     if doc.get("layout", LAYOUT) != LAYOUT:
         raise ValueError(f"{path}: layout {doc.get('layout')!r} is not supported; expected {LAYOUT}")
-    if int(doc.get("version", 0)) > JSON_VERSION:
+    version = doc.get("version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ValueError(f"{path}: 'version' is {version!r}, expected a whole number "
+                         f"(this gesturegen writes {JSON_VERSION})")
+    if version > JSON_VERSION:
         raise ValueError(f"{path}: file version {doc.get('version')} is newer than this "
                          f"gesturegen reads ({JSON_VERSION}); upgrade gesturegen")
     try:
@@ -342,7 +381,7 @@ def read_keypoints(path):
     elif path.suffix.lower() == ".npz":
         kp, meta = _read_npz(path)
     elif path.suffix.lower() == ".json":
-        doc = _load_json(path)
+        doc = _read_own_json(path) or _load_json(path)
         if isinstance(doc, dict) and "people" in doc and "frames" not in doc:
             kp, meta = _read_openpose_frame(path, doc)[None], {"fps": DEFAULT_FPS}
         elif isinstance(doc, dict):
