@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from gesturegen import audio
+from gesturegen.config import FLOW_FEATURES_FILE
 
-FEATURES_FILE = "flow_features.onnx"
+FEATURES_FILE = FLOW_FEATURES_FILE  # the name lives with the other bundle files
 FLOW_KEYS = ("steps", "lstm_layers", "hidden", "pose_context", "audio_past", "audio_future",
              "audio_features", "pose_channels")
 
