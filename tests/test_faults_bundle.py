@@ -12,13 +12,13 @@ import pytest
 import soundfile as sf
 from click.testing import CliRunner
 
-from gesturegen import runtime, writers
+from gesturegen import registry, runtime, writers
 from gesturegen.cli import main
 from gesturegen.runtime import load_model, plan_windows
 from gesturegen.writers import read_keypoints, write_keypoints
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
-DEFAULT = Path(runtime.MODELS_DIR) / "default"
+DEFAULT = Path(registry.MODELS_DIR) / "default"
 
 
 def _bundle(tmp_path, edit=None, name="b"):
