@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -14,11 +13,8 @@ import numpy as np
 
 from gesturegen import skeleton
 from gesturegen.audio import SAMPLE_RATE, ffmpeg_exe, load_audio  # 16 kHz: waves given as arrays
-
-try:
-    import fcntl  # POSIX only; used to enlarge the pipe to ffmpeg, an optimisation
-except ImportError:  # Windows
-    fcntl = None
+from gesturegen.encode import STDERR_TAIL, Drawer, encode
+from gesturegen.encode import tail as _tail
 
 DEFAULT_SIZE = (1280, 720)  # px (width, height), the canvas keypoints are made for
 # Canvases a guess picks from, smallest first: the usual video frame sizes (16:9).
@@ -33,10 +29,9 @@ FACE_COLOR = (255, 255, 255)  # BGR, OpenPose draws the face white
 # BGR per finger (thumb .. pinky), the brightest of OpenPose's hand palette for each finger.
 FINGER_COLORS = [(0, 0, 255), (0, 255, 255), (150, 255, 0), (255, 150, 0), (255, 0, 255)]
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff"}
-PIPE_SIZE = 1 << 20  # bytes; a larger pipe lets ffmpeg read a whole frame per wake-up
 X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "23", "-pix_fmt", "yuv420p"]
+AUDIO_BLOCK = 1 << 20  # samples (65 s at 16 kHz) written to the soundtrack at a time
 AAC_ARGS = ["-c:a", "aac", "-b:a", "128k"]
-STDERR_TAIL = 1500  # characters of ffmpeg's stderr quoted in an error
 
 
 class _Painter:
@@ -181,22 +176,19 @@ class _Background:
             self.proc = None
 
 
-def _tail(err_file) -> str:
-    err_file.seek(0)
-    text = err_file.read().decode("utf-8", "replace").strip()
-    return text[-STDERR_TAIL:] or "(no message)"
+def _write_soundtrack(wav: str, audio, num_samples: int) -> None:
+    """The soundtrack as a float32 16 kHz mono WAV, trimmed or zero-padded to `num_samples`;
+    written in blocks, so an hour of audio is never copied whole."""
+    import soundfile
 
-
-def _audio_wave(audio, num_samples: int) -> np.ndarray:
-    """The soundtrack as float32 16 kHz mono, trimmed or zero-padded to `num_samples`."""
     if isinstance(audio, (str, os.PathLike)):
         wave = load_audio(audio)
     else:
         wave = np.asarray(audio, dtype=np.float32).reshape(-1)
-    out = np.zeros(num_samples, np.float32)
-    n = min(num_samples, len(wave))
-    out[:n] = wave[:n]
-    return out
+    with soundfile.SoundFile(wav, "w", SAMPLE_RATE, 1, subtype="FLOAT") as f:
+        for start in range(0, num_samples, AUDIO_BLOCK):
+            block = wave[start:min(num_samples, start + AUDIO_BLOCK)]
+            f.write(np.pad(block, (0, min(AUDIO_BLOCK, num_samples - start) - len(block))))
 
 
 def _atomic(path):
@@ -235,10 +227,8 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
     with tempfile.TemporaryDirectory(prefix="gesturegen-render-") as tmp_dir:
         wav = None
         if audio is not None:
-            import soundfile
             wav = os.path.join(tmp_dir, "audio.wav")
-            soundfile.write(wav, _audio_wave(audio, round(len(kp) / fps * SAMPLE_RATE)),
-                            SAMPLE_RATE, subtype="FLOAT")
+            _write_soundtrack(wav, audio, round(len(kp) / fps * SAMPLE_RATE))
         back = _Background(background, size, fps)
         try:
             with _atomic(out_path) as tmp_out:
@@ -248,45 +238,10 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
     return out_path
 
 
-def _grow_pipe(pipe) -> None:
-    """Enlarge a pipe to PIPE_SIZE where the OS allows it (Linux); elsewhere do nothing."""
-    if fcntl is None:
-        return
-    try:
-        fcntl.fcntl(pipe.fileno(), 1031, PIPE_SIZE)  # F_SETPIPE_SZ; best effort
-    except OSError:
-        pass
-
-
 def _encode(kp, tmp_out, size, fps, wav, back, progress):
-    """Draw every frame on one reused canvas and pipe it as yuv420p to one ffmpeg process."""
-    from tqdm import tqdm
-
-    w, h = size
-    painter = _Painter(h)
-    frame = np.empty((h, w, 3), np.uint8)
-    yuv = np.empty((h * 3 // 2, w), np.uint8)
-    with tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(_encoder_cmd(tmp_out, size, fps, wav), stdin=subprocess.PIPE,
-                                stderr=err, stdout=subprocess.DEVNULL)
-        _grow_pipe(proc.stdin)
-        try:
-            for pose in tqdm(kp, disable=not progress, file=sys.stderr, unit="frame",
-                             desc="render", leave=False, delay=1.0):
-                np.copyto(frame, back.next())
-                painter.draw(frame, pose)
-                cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420, dst=yuv)
-                proc.stdin.write(yuv.data)
-            proc.stdin.close()
-        except BrokenPipeError:
-            pass  # ffmpeg died; its exit status and stderr below say why
-        except BaseException:
-            proc.kill()
-            proc.wait()
-            raise
-        rc = proc.wait()
-        if rc != 0:
-            raise RuntimeError(f"ffmpeg failed (exit status {rc}) writing {tmp_out}: {_tail(err)}")
+    """Draw the frames into yuv420p buffers while a thread pipes them to one ffmpeg process."""
+    drawer = Drawer(_Painter(size[1]), back, size)
+    encode(_encoder_cmd(tmp_out, size, fps, wav), kp, drawer, progress, tmp_out)
 
 
 def _crop_box(kp: np.ndarray, margin: float = 0.08):
