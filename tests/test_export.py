@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 torch = pytest.importorskip("torch")
 
-from gesturegen import audio  # noqa: E402
+from gesturegen import audio, sessions  # noqa: E402
 from gesturegen.cli import main  # noqa: E402
 from gesturegen.config import ModelConfig  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
@@ -67,6 +67,8 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)
     assert np.allclose(model.templates, extras["templates"])
+    # export saved the optimised graph for this CPU, so the session below runs it
+    assert sessions.usable_optimized(out / "generator.onnx", lambda: model.sha256) is not None
     rng = np.random.default_rng(5)
     for n in (70013, 96013, 160159):  # none a multiple of 160; >= 64 frames (no padding)
         wave = (rng.standard_normal(n) * 0.1).astype(np.float32)

@@ -16,6 +16,7 @@ from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATO
 # Re-exported: callers have always found the resolver here.
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
+from gesturegen.sessions import usable_optimized
 
 DEFAULT_MODEL = "default"
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
@@ -45,9 +46,16 @@ def session_options(threads: int | None):
 def _session(path: str, mtime_ns: int, threads: int | None):
     import onnxruntime as ort
 
+    opts = session_options(threads)
+    opt = usable_optimized(path, lambda: _file_sha256(path, mtime_ns))
+    if opt is not None:  # optimised at export for this CPU: skip re-optimising every start
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        try:
+            return ort.InferenceSession(str(opt), opts, providers=["CPUExecutionProvider"])
+        except Exception:  # a damaged optimised file: the plain graph below still works
+            opts = session_options(threads)
     try:
-        return ort.InferenceSession(path, session_options(threads),
-                                    providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types
         raise RuntimeError(f"{path}: onnxruntime cannot load this model ({e}); the bundle may "
                            f"be damaged or need a newer onnxruntime") from e

@@ -24,6 +24,8 @@ from torch import nn
 from gesturegen import audio
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig, model_card)
+from gesturegen.runtime import _file_sha256, session_options
+from gesturegen.sessions import write_optimized
 
 OPSET = 18
 PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
@@ -279,11 +281,19 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
 
         log.info("quantizing the generator (%s)", quantize)
         report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
+    write_optimized_generator(tmp / GENERATOR_FILE)
     cfg.export = report
     cfg.save(tmp / CONFIG_FILE)
     sizes = {p.name: p.stat().st_size for p in tmp.iterdir()}
     (tmp / "README.md").write_text(model_card(cfg, sizes))
     return report
+
+
+def write_optimized_generator(gen_path: Path) -> Path:
+    """Save onnxruntime's level-ALL optimised generator beside it, so sessions on a CPU like
+    this one start without re-optimising (see gesturegen.sessions)."""
+    sha = _file_sha256(str(gen_path), gen_path.stat().st_mtime_ns)
+    return write_optimized(gen_path, session_options(None), sha)
 
 
 def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
