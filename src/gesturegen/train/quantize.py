@@ -12,6 +12,7 @@ from gesturegen import audio
 from gesturegen.config import ModelConfig
 from gesturegen.train.export import PARITY_SECONDS, generator_feeds, quiet, random_feeds, session
 
+CALIBRATION_CLIPS = 16  # clips of 4.3 s calibrate int8 activation ranges
 QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
 
 log = logging.getLogger("gesturegen.export")
@@ -45,6 +46,23 @@ def _speechlike_feeds(cfg: ModelConfig, count: int = 8, seed: int = 1234):
         yield generator_feeds(wave.astype(np.float32), dim, rng)
 
 
+def speech_feeds(cfg: ModelConfig, paths, count: int = CALIBRATION_CLIPS, seed: int = 1234):
+    """Calibration inputs from recorded speech: up to `count` clips (4.3 s, one window of
+    training) cut at even steps from the files, each with a random template."""
+    rng = np.random.default_rng(seed)
+    dim = cfg.template_dim if cfg.template_kind != "none" else 0
+    clips = []
+    for path in paths:
+        wave = audio.load_audio(path)
+        n = max(1, len(wave) // audio.CLIP_SAMPLES)
+        clips += [wave[i * audio.CLIP_SAMPLES:(i + 1) * audio.CLIP_SAMPLES] for i in range(n)]
+    if not clips:
+        raise ValueError("no calibration audio: give speech files of a few seconds or more")
+    step = max(1, len(clips) / count)
+    for k in range(min(count, len(clips))):
+        yield generator_feeds(clips[int(k * step)], dim, rng)
+
+
 def _to_bf16(src, dst) -> None:
     """Store large float weights as bfloat16 (half the file) with a Cast back to float32;
     onnxruntime folds the casts at load, so compute stays fp32."""
@@ -70,9 +88,10 @@ def _to_bf16(src, dst) -> None:
     onnx.save(model, str(dst))
 
 
-def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
-    """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on
-    speech-like noise, every Conv but the first; bf16: bfloat16 weight storage.
+def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) -> None:
+    """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on the speech
+    files `calibration` (else speech-like noise), every Conv but the first; bf16: bfloat16
+    weight storage.
 
     The first Conv sees the raw power mel, whose range spans decades: uint8 activations there
     cost ~3x the pixel error of all other layers together, for ~1% of the work."""
@@ -87,7 +106,8 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
 
     class Reader(CalibrationDataReader):
         def __init__(self):
-            self.it = _speechlike_feeds(cfg)
+            self.it = (speech_feeds(cfg, calibration) if calibration else
+                       _speechlike_feeds(cfg))
 
         def get_next(self):
             return next(self.it, None)
@@ -102,11 +122,12 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig) -> None:
     pre.unlink()
 
 
-def quantize_in_place(gen_path: Path, cfg: ModelConfig, kind: str, force: bool) -> dict:
+def quantize_in_place(gen_path: Path, cfg: ModelConfig, kind: str, force: bool,
+                      calibration=None) -> dict:
     """Quantize generator.onnx, measure it against fp32 in pixels; refuse > 1 px mean."""
     fp32 = gen_path.with_name("generator_fp32.onnx")
     os.replace(gen_path, fp32)
-    quantize_generator(fp32, gen_path, kind, cfg)
+    quantize_generator(fp32, gen_path, kind, cfg, calibration)
     q = dict(pixel_difference(cfg, fp32, gen_path), kind=kind)
     log.info("%s vs fp32: mean %.3f px, max %.3f px at %dx%d", kind, q["mean_px"],
              q["max_px"], *cfg.canvas)
