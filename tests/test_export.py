@@ -118,6 +118,24 @@ def test_quantized_generator_is_measured_in_pixels(tiny_copy, kind):
     assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
 
 
+def test_int8_calibrated_on_recorded_speech(tiny_copy):
+    folder, cfg = tiny_copy
+    speech = sorted((Path(__file__).parents[1] / "examples" / "real_speech").glob("*.flac"))
+    feeds = list(quantize.speech_feeds(cfg, speech, count=3))
+    assert len(feeds) == 3  # cut at even steps from the 4.3 s clips; shorter files passed over
+    for f in feeds:
+        assert f["mel"].shape[:2] == (1, 80)
+        assert f["num_frames"][0] == audio.num_frames(audio.CLIP_SAMPLES)
+        assert f["template"].shape == (1, cfg.template_dim)
+    with pytest.raises(ValueError, match="no calibration audio"):
+        list(quantize.speech_feeds(cfg, [p for p in speech if "arctic" in p.name]))  # 3-4 s
+    q = quantize.quantize_in_place(folder / "generator.onnx", cfg, "int8", force=True,
+                                   calibration=speech)
+    assert q["kind"] == "int8" and np.isfinite(q["mean_px"])
+    kp, _ = load_model(folder).synthesize(np.zeros(40000, np.float32) + 0.01)
+    assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
+
+
 def test_quantized_worse_than_a_pixel_is_refused_without_force(tiny_copy, monkeypatch):
     folder, cfg = tiny_copy
     before = (folder / "generator.onnx").read_bytes()

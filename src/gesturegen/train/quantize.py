@@ -13,6 +13,10 @@ from gesturegen.config import ModelConfig
 from gesturegen.train.export import PARITY_SECONDS, generator_feeds, quiet, random_feeds, session
 
 CALIBRATION_CLIPS = 16  # clips of 4.3 s calibrate int8 activation ranges
+# Leading Conv2d layers kept fp32: on 24 s of held-out real speech (paper size, 720p) int8
+# of every Conv but the first was 0.91 px mean off fp32, of the Conv2d layers but the first
+# 0.86 px, but the first two 0.76 px, for about a tenth of the work.
+FP32_CONV2D = 2
 QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
 
 log = logging.getLogger("gesturegen.export")
@@ -48,16 +52,18 @@ def _speechlike_feeds(cfg: ModelConfig, count: int = 8, seed: int = 1234):
 
 def speech_feeds(cfg: ModelConfig, paths, count: int = CALIBRATION_CLIPS, seed: int = 1234):
     """Calibration inputs from recorded speech: up to `count` clips (4.3 s, one window of
-    training) cut at even steps from the files, each with a random template."""
+    training) cut at even steps from the files, each with a random template. Files shorter
+    than a clip are passed over: the graph runs on at least a clip's frames."""
     rng = np.random.default_rng(seed)
     dim = cfg.template_dim if cfg.template_kind != "none" else 0
     clips = []
     for path in paths:
         wave = audio.load_audio(path)
-        n = max(1, len(wave) // audio.CLIP_SAMPLES)
+        n = len(wave) // audio.CLIP_SAMPLES
         clips += [wave[i * audio.CLIP_SAMPLES:(i + 1) * audio.CLIP_SAMPLES] for i in range(n)]
     if not clips:
-        raise ValueError("no calibration audio: give speech files of a few seconds or more")
+        raise ValueError(f"no calibration audio: give speech files of "
+                         f"{audio.CLIP_SAMPLES / audio.SAMPLE_RATE:.1f} s or more")
     step = max(1, len(clips) / count)
     for k in range(min(count, len(clips))):
         yield generator_feeds(clips[int(k * step)], dim, rng)
@@ -88,10 +94,21 @@ def _to_bf16(src, dst) -> None:
     onnx.save(model, str(dst))
 
 
+def _int8_convs(onnx_path) -> list[str]:
+    """The Conv nodes worth int8: the audio encoder's Conv2d layers (4-D weights, 97 % of
+    the work) but the first FP32_CONV2D; the 1D UNet's convs stay fp32."""
+    import onnx
+
+    graph = onnx.load(str(onnx_path)).graph
+    ndim = {i.name: len(i.dims) for i in graph.initializer}
+    conv2d = [n.name for n in graph.node if n.op_type == "Conv" and ndim.get(n.input[1]) == 4]
+    return conv2d[min(FP32_CONV2D, len(conv2d) - 1):]
+
+
 def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) -> None:
     """int8: static QDQ (per-channel int8 weights, uint8 activations) calibrated on the speech
-    files `calibration` (else speech-like noise), every Conv but the first; bf16: bfloat16
-    weight storage.
+    files `calibration` (else speech-like noise), on the Conv2d layers _int8_convs picks;
+    bf16: bfloat16 weight storage.
 
     The first Conv sees the raw power mel, whose range spans decades: uint8 activations there
     cost ~3x the pixel error of all other layers together, for ~1% of the work."""
@@ -99,7 +116,6 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) 
         return _to_bf16(src, dst)
     if kind != "int8":
         raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
-    import onnx
     from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
                                           quantize_static)
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -115,10 +131,9 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) 
     pre = Path(dst).with_name("generator_pre.onnx")
     with quiet():
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-        convs = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type == "Conv"]
         quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, nodes_to_quantize=convs[1:])
+                        weight_type=QuantType.QInt8, nodes_to_quantize=_int8_convs(pre))
     pre.unlink()
 
 
