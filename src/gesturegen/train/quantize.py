@@ -17,6 +17,9 @@ CALIBRATION_CLIPS = 16  # clips of 4.3 s calibrate int8 activation ranges
 # of every Conv but the first was 0.91 px mean off fp32, of the Conv2d layers but the first
 # 0.86 px, but the first two 0.76 px, for about a tenth of the work.
 FP32_CONV2D = 2
+# Activation ranges clip the top 0.001 % of values: 0.66 px mean on the same clips, 0.76 px
+# with min/max ranges.
+CALIB_PERCENTILE = 99.999
 QUANT_MAX_PX = 1.0  # mean keypoint difference at 720p a quantized export may have
 
 log = logging.getLogger("gesturegen.export")
@@ -116,8 +119,8 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) 
         return _to_bf16(src, dst)
     if kind != "int8":
         raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
-                                          quantize_static)
+    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod,
+                                          QuantFormat, QuantType, quantize_static)
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     class Reader(CalibrationDataReader):
@@ -133,7 +136,9 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) 
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
         quantize_static(str(pre), str(dst), Reader(), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, nodes_to_quantize=_int8_convs(pre))
+                        weight_type=QuantType.QInt8, nodes_to_quantize=_int8_convs(pre),
+                        calibrate_method=CalibrationMethod.Percentile,
+                        extra_options={"CalibPercentile": CALIB_PERCENTILE})
     pre.unlink()
 
 
