@@ -215,6 +215,7 @@ def main(argv=None) -> None:
     ap.add_argument("--hour-minutes", type=float, default=60.0)
     ap.add_argument("--skip-hour", action="store_true")
     ap.add_argument("--skip-batch", action="store_true")
+    ap.add_argument("--skip-demo", action="store_true", help="leave out the paper's demo route")
     a = ap.parse_args(argv)
     require("torch", "onnx", "onnxscript", "librosa")
     a.work.mkdir(parents=True, exist_ok=True)
@@ -235,11 +236,11 @@ def main(argv=None) -> None:
     cmds = {"json_int8": synth + [str(w / "o8.json"), "--model", str(bundles["int8"])],
             "json_fp32": synth + [str(w / "o32.json"), "--model", str(bundles["none"])],
             "json_default": synth + [str(w / "od.json")],
-            "demo_kp": demo + [str(w / "demo.npz")],
             "mp4_int8": synth + [str(w / "o8.mp4"), "--model", str(bundles["int8"])],
-            "mp4_default": synth + [str(w / "od.mp4")],
-            "demo_mp4": demo + [str(w / "demo.mp4")]}
-    cold = cold_all(cmds, a.repeat)
+            "mp4_default": synth + [str(w / "od.mp4")]}
+    if not a.skip_demo:
+        cmds.update(demo_kp=demo + [str(w / "demo.npz")], demo_mp4=demo + [str(w / "demo.mp4")])
+    cold = {"demo_kp": float("nan"), "demo_mp4": float("nan"), **cold_all(cmds, a.repeat)}
     fps = render_fps(a.repeat)
     print(f"\nbenchmarks/bench_synth.py on {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads; paper-size generator (7,075,122 params), "
