@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 torch = pytest.importorskip("torch")
 
-from gesturegen import audio  # noqa: E402
+from gesturegen import audio, sessions  # noqa: E402
 from gesturegen.cli import main  # noqa: E402
 from gesturegen.config import ModelConfig, bundle_hashes  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
@@ -67,6 +67,8 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)
     assert np.allclose(model.templates, extras["templates"])
+    # export saved the optimised graph for this CPU, so the session below runs it
+    assert sessions.usable_optimized(out / "generator.onnx", lambda: model.sha256) is not None
     rng = np.random.default_rng(5)
     for n in (70013, 96013, 160159):  # none a multiple of 160; >= 64 frames (no padding)
         wave = (rng.standard_normal(n) * 0.1).astype(np.float32)
@@ -114,6 +116,24 @@ def test_quantized_generator_is_measured_in_pixels(tiny_copy, kind):
         assert q["mean_px"] < 0.5 and (folder / "generator.onnx").stat().st_size < size
     cfg.files = bundle_hashes(folder)  # as export does once the generator is final
     cfg.save(folder / "model.json")
+    kp, _ = load_model(folder).synthesize(np.zeros(40000, np.float32) + 0.01)
+    assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
+
+
+def test_int8_calibrated_on_recorded_speech(tiny_copy):
+    folder, cfg = tiny_copy
+    speech = sorted((Path(__file__).parents[1] / "examples" / "real_speech").glob("*.flac"))
+    feeds = list(quantize.speech_feeds(cfg, speech, count=3))
+    assert len(feeds) == 3  # cut at even steps from the 4.3 s clips; shorter files passed over
+    for f in feeds:
+        assert f["mel"].shape[:2] == (1, 80)
+        assert f["num_frames"][0] == audio.num_frames(audio.CLIP_SAMPLES)
+        assert f["template"].shape == (1, cfg.template_dim)
+    with pytest.raises(ValueError, match="no calibration audio"):
+        list(quantize.speech_feeds(cfg, [p for p in speech if "arctic" in p.name]))  # 3-4 s
+    q = quantize.quantize_in_place(folder / "generator.onnx", cfg, "int8", force=True,
+                                   calibration=speech)
+    assert q["kind"] == "int8" and np.isfinite(q["mean_px"])
     kp, _ = load_model(folder).synthesize(np.zeros(40000, np.float32) + 0.01)
     assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
 
