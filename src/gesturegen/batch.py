@@ -227,11 +227,12 @@ def _check_folders(in_dir, out_dir) -> None:
 
 def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1,
               overwrite: bool = False, pattern: str | None = None, seed: int = 0,
-              size=None, progress: bool = True) -> BatchResult:
+              size=None, progress: bool = True, cluster: str | None = None) -> BatchResult:
     """Synthesize every audio file under in_dir into out_dir; a bad file is recorded, not fatal.
 
     Every job runs onnxruntime on one thread, so results do not depend on `jobs`. SIGINT and
     SIGTERM stop the run (workers too, their temporaries removed) and set `interrupted`.
+    `cluster` ('local' or a Ray address) runs the files on a Ray cluster (gesturegen.cluster).
     """
     from gesturegen.config import CONFIG_FILE, ModelConfig
     from gesturegen.runtime import resolve_model_dir
@@ -239,6 +240,10 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
 
     model_dir = str(resolve_model_dir(model))
     ModelConfig.load(Path(model_dir) / CONFIG_FILE)  # fail early, before any worker starts
+    if cluster:
+        from gesturegen.cluster import require_ray  # optional extra: say so before any work
+
+        require_ray()
     _check_folders(in_dir, out_dir)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     result = BatchResult()
@@ -247,7 +252,7 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
             remove_stale_temporaries(out_dir)  # left by a killed run; ours alone while locked
             tasks = _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size,
                            result)
-            _collect(tasks, jobs, progress, result)
+            _collect(tasks, jobs, progress, result, cluster, out_dir)
         except Interrupted as e:
             result.interrupted = e.code
     result.done.sort()
@@ -255,14 +260,14 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
     return result
 
 
-def _collect(tasks, jobs, progress, result) -> None:
+def _collect(tasks, jobs, progress, result, cluster=None, out_dir=None) -> None:
     bar = None
     if progress and tasks:
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="file", file=sys.stderr, leave=False)
     try:
-        for rel, error in _execute(tasks, jobs):
+        for rel, error in _execute(tasks, jobs, cluster, out_dir):
             (result.done.append(rel) if error is None else result.failed.append((rel, error)))
             if bar is not None:
                 bar.update(1)
@@ -271,7 +276,12 @@ def _collect(tasks, jobs, progress, result) -> None:
             bar.close()
 
 
-def _execute(tasks, jobs: int):
+def _execute(tasks, jobs: int, cluster=None, out_dir=None):
+    if cluster and tasks:
+        from gesturegen.cluster import run_on_cluster  # optional extra, imports ray
+
+        yield from run_on_cluster(tasks, cluster, jobs, out_dir)
+        return
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             yield task[3], _one(task)

@@ -90,14 +90,18 @@ def synth(ctx, audio, output, model, seed, template, template_mix, template_from
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Base seed; each file's seed derives from it and its relative path.")
 @click.option("--size", callback=parse_size, metavar="WxH", help="Output canvas size.")
+@click.option("--cluster", metavar="ADDRESS|local",
+              help="Run on a Ray cluster at ADDRESS, or 'local' to start one here (needs the "
+                   "cluster extra; with --jobs N, N workers, else one per CPU).")
 @click.pass_context
-def batch(ctx, in_dir, out_dir, fmt, model, jobs, overwrite, pattern, seed, size):
+def batch(ctx, in_dir, out_dir, fmt, model, jobs, overwrite, pattern, seed, size, cluster):
     """Make gesture tracks for every audio file under IN_DIR."""
     from gesturegen.batch import run_batch
 
     quiet = (ctx.obj or {}).get("quiet", False)
     result = run_batch(in_dir, out_dir, model=model, fmt=fmt, jobs=jobs, overwrite=overwrite,
-                       pattern=pattern, seed=seed, size=size, progress=not quiet)
+                       pattern=pattern, seed=seed, size=size, progress=not quiet,
+                       cluster=cluster)
     click.echo(result.summary(), err=True)
     if result.interrupted:
         ctx.exit(result.interrupted)  # 130 after SIGINT, 143 after SIGTERM, as shells report

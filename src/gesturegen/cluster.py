@@ -1,0 +1,145 @@
+"""Batch on a Ray cluster: the local batch's per-file work in one actor per worker process."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import os
+from pathlib import Path
+
+from gesturegen.batch import _one
+from gesturegen.resume import remove_stale_temporaries
+
+LOCAL = "local"  # --cluster value that starts a cluster on this machine
+MIN_OBJECT_STORE = 100 * 1024 ** 2  # bytes; tasks and results are a few hundred bytes each
+EXTRA_HINT = "pip install 'gesturegen[cluster]'"
+
+__all__ = ["LOCAL", "require_ray", "run_on_cluster"]
+
+
+def require_ray():
+    """The ray module, or a RuntimeError saying which extra installs it."""
+    try:
+        import ray  # optional: only `batch --cluster` needs it
+    except ImportError as e:
+        raise RuntimeError(f"--cluster needs Ray, which is not installed; install it with "
+                           f"`{EXTRA_HINT}`") from e
+    return ray
+
+
+class FileWorker:
+    """One worker process: holds the loaded model (one onnxruntime session, one thread) and
+    runs the local batch's per-file function on each task it is given."""
+
+    def __init__(self, model_dir: str):
+        # Ray gives a one-CPU actor OMP_NUM_THREADS=1 already; keep it so outside Ray too.
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        try:
+            from gesturegen.runtime import load_model
+
+            load_model(model_dir, threads=1)  # the cache _one reads: loaded once per worker
+        except Exception:  # noqa: BLE001 - each file then reports the error as its failure
+            pass
+
+    def run(self, task: tuple) -> str | None:
+        return _one(task)
+
+
+def _connect(ray, address: str, jobs: int) -> bool:
+    """Start or join a cluster; True when this call connected (so it also disconnects)."""
+    if ray.is_initialized():
+        return False  # the caller's script connected already: use its cluster as it is
+    quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
+    if address == LOCAL:
+        cpus = jobs if jobs > 1 else (os.cpu_count() or 1)
+        ray.init(num_cpus=cpus, include_dashboard=False,
+                 object_store_memory=MIN_OBJECT_STORE, **quiet)
+        return True
+    try:
+        ray.init(address=address, **quiet)
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        raise RuntimeError(f"--cluster {address}: cannot connect to a Ray cluster there "
+                           f"({' '.join(str(e).split())}); start one with `ray start --head` "
+                           f"and pass the address it prints, or use --cluster local") from e
+    return True
+
+
+def _absolute(task: tuple) -> tuple:
+    # Workers on other nodes (or in another working folder) see only absolute paths.
+    model_dir, src, dst, *rest = task
+    return (str(Path(model_dir).absolute()), str(Path(src).absolute()),
+            str(Path(dst).absolute()), *rest)
+
+
+def run_on_cluster(tasks, address: str, jobs: int, out_dir):
+    """Yield (key, outcome) for each batch task as its worker finishes it, in completion order.
+
+    `jobs` > 1 caps the workers (and sizes a local cluster); otherwise every CPU the cluster
+    has gets one. Each worker holds one task at a time, so stopping loses little work; a
+    worker that dies fails only its file. On any exit the workers are killed and what they
+    left half-written in out_dir removed (the batch holds out_dir's lock throughout)."""
+    ray = require_ray()
+    todo = collections.deque(_absolute(t) for t in tasks)
+    connected = _connect(ray, address, jobs)
+    pool = _Workers(ray, todo[0][0] if todo else "", jobs)
+    try:
+        while todo or pool.held:
+            pool.feed(todo)
+            yield from pool.wait(todo)
+    finally:
+        pool.stop()
+        if connected:
+            ray.shutdown()
+        remove_stale_temporaries(out_dir)
+
+
+class _Workers:
+    """The actors, and which task each one is on."""
+
+    def __init__(self, ray, model_dir: str, jobs: int):
+        self.ray = ray
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.size = max(1, min(jobs, cpus) if jobs > 1 else cpus)
+        self.actor_class = ray.remote(num_cpus=1)(FileWorker)
+        self.model_dir = model_dir
+        self.idle: list = [self._start() for _ in range(self.size)]
+        self.held: dict = {}  # object ref -> (actor, task key)
+        self.deaths = 0
+
+    def _start(self):
+        return self.actor_class.remote(self.model_dir)
+
+    def feed(self, todo) -> None:
+        while todo and self.idle:
+            actor, task = self.idle.pop(), todo.popleft()
+            self.held[actor.run.remote(task)] = (actor, task[3])
+
+    def wait(self, todo):
+        ready, _ = self.ray.wait(list(self.held), num_returns=1, timeout=0.5)
+        for ref in ready:
+            actor, key = self.held.pop(ref)
+            try:
+                outcome = self.ray.get(ref)
+            except self.ray.exceptions.RayActorError as e:
+                outcome = (f"the worker processing it stopped (killed or crashed: "
+                           f"{' '.join(str(e).split())[:200]})")
+                actor = self._replace(todo)
+            if actor is not None:
+                self.idle.append(actor)
+            yield key, outcome
+
+    def _replace(self, todo):
+        self.deaths += 1
+        if self.deaths > 2 * self.size and todo:
+            raise RuntimeError(f"cluster workers keep dying ({self.deaths} so far); run with "
+                               f"--jobs 1 on one machine to see why")
+        return self._start()
+
+    def stop(self) -> None:
+        actors = {id(a): a for a in self.idle} | {id(a): a for a, _ in self.held.values()}
+        for actor in actors.values():
+            self.ray.kill(actor)
+        if self.held:  # wait until the killed ones are gone before sweeping their temporaries
+            self.ray.wait(list(self.held), num_returns=len(self.held), timeout=10)
+        self.held.clear()
+        self.idle.clear()
