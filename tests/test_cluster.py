@@ -55,31 +55,40 @@ def cluster_off():
         ray.shutdown()
 
 
-@pytest.mark.parametrize("fmt", ["json", "npz"])
-def test_cluster_matches_one_job_byte_for_byte(tmp_path, cluster_off, fmt):
-    src = _inputs(tmp_path)
-    one = _batch(src, "-o", tmp_path / "one", "--format", fmt, "--jobs", "1")
-    two = _batch(src, "-o", tmp_path / "two", "--format", fmt, "--jobs", "2",
-                 "--cluster", "local")
+@pytest.fixture
+def connected(cluster_off):
+    """A local two-CPU cluster this test connects to; `--cluster local` then joins it."""
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 1024 ** 2,
+             log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def _same_as_one_job(tmp_path, src, fmt, *cluster_args):
+    one = _batch(src, "-o", tmp_path / f"one-{fmt}", "--format", fmt, "--jobs", "1")
+    two = _batch(src, "-o", tmp_path / f"two-{fmt}", "--format", fmt, *cluster_args)
     for res in (one, two):  # a failing file is a failure line; the run goes on, exit 1
         assert res.exit_code == 1, res.output
-        assert "5 written, 0 skipped, 1 failed" in res.output, res.output
+        assert "5 written, 0 skipped (already there), 1 failed" in res.output, res.output
         assert "failed: bad.wav" in res.output
-    assert not ray.is_initialized()  # the local cluster it started is shut down
-    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
+    a, b = _files(tmp_path / f"one-{fmt}"), _files(tmp_path / f"two-{fmt}")
     assert len(a) == 5 and sorted(a) == sorted(b)
     assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]]
 
 
-def test_cluster_resumes_and_reuses_a_connected_cluster(tmp_path, cluster_off):
+def test_local_cluster_matches_one_job_byte_for_byte(tmp_path, cluster_off):
+    _same_as_one_job(tmp_path, _inputs(tmp_path), "json", "--jobs", "2", "--cluster", "local")
+    assert not ray.is_initialized()  # the local cluster it started is shut down
+
+
+def test_joined_cluster_matches_one_job_and_resumes(tmp_path, connected):
     src, out = _inputs(tmp_path), tmp_path / "out"
-    (src / "bad.wav").unlink()
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 1024 ** 2,
-             log_to_driver=False)
-    res = _batch(src, "-o", out, "--cluster", "local")
-    assert res.exit_code == 0 and "5 written, 0 skipped, 0 failed" in res.output, res.output
+    _same_as_one_job(tmp_path, src, "npz", "--cluster", "local")  # one worker per CPU
     assert ray.is_initialized()  # a cluster the caller connected to is left to the caller
 
+    (src / "bad.wav").unlink()
+    res = _batch(src, "-o", out, "--cluster", "local")
+    assert res.exit_code == 0 and "5 written, 0 skipped (already there), 0 failed" in res.output
     first = _files(out)
     (out / "sub" / "c.json").unlink()
     (out / "a.json").write_bytes(first["a.json"][:100])  # a half-written output is redone

@@ -50,17 +50,19 @@ def _connect(ray, address: str, jobs: int) -> bool:
     if ray.is_initialized():
         return False  # the caller's script connected already: use its cluster as it is
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
-    if address == LOCAL:
-        cpus = jobs if jobs > 1 else (os.cpu_count() or 1)
-        ray.init(num_cpus=cpus, include_dashboard=False,
-                 object_store_memory=MIN_OBJECT_STORE, **quiet)
-        return True
     try:
-        ray.init(address=address, **quiet)
-    except (ConnectionError, ValueError, RuntimeError) as e:
-        raise RuntimeError(f"--cluster {address}: cannot connect to a Ray cluster there "
-                           f"({' '.join(str(e).split())}); start one with `ray start --head` "
-                           f"and pass the address it prints, or use --cluster local") from e
+        if address == LOCAL:
+            cpus = jobs if jobs > 1 else (os.cpu_count() or 1)
+            ray.init(num_cpus=cpus, include_dashboard=False,
+                     object_store_memory=MIN_OBJECT_STORE, **quiet)
+        else:
+            ray.init(address=address, **quiet)
+    except Exception as e:  # noqa: BLE001 - Ray raises plain Exception on a failed start
+        what = ("cannot start a local Ray cluster" if address == LOCAL
+                else "cannot connect to a Ray cluster there")
+        raise RuntimeError(f"--cluster {address}: {what} ({' '.join(str(e).split())}); start "
+                           f"one with `ray start --head` and pass the address it prints, or "
+                           f"use --cluster local") from e
     return True
 
 
