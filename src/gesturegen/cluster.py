@@ -11,6 +11,7 @@ from gesturegen.batch import _one
 from gesturegen.resume import remove_stale_temporaries
 
 LOCAL = "local"  # --cluster value that starts a cluster on this machine
+LOCAL_STARTS = 2  # Ray gives its daemons a fixed 30 s to come up; a busy machine may need two
 MIN_OBJECT_STORE = 100 * 1024 ** 2  # bytes; tasks and results are a few hundred bytes each
 EXTRA_HINT = "pip install 'gesturegen[cluster]'"
 
@@ -50,19 +51,22 @@ def _connect(ray, address: str, jobs: int) -> bool:
     if ray.is_initialized():
         return False  # the caller's script connected already: use its cluster as it is
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
-    try:
-        if address == LOCAL:
-            cpus = jobs if jobs > 1 else (os.cpu_count() or 1)
-            ray.init(num_cpus=cpus, include_dashboard=False,
-                     object_store_memory=MIN_OBJECT_STORE, **quiet)
-        else:
-            ray.init(address=address, **quiet)
-    except Exception as e:  # noqa: BLE001 - Ray raises plain Exception on a failed start
-        what = ("cannot start a local Ray cluster" if address == LOCAL
-                else "cannot connect to a Ray cluster there")
-        raise RuntimeError(f"--cluster {address}: {what} ({' '.join(str(e).split())}); start "
-                           f"one with `ray start --head` and pass the address it prints, or "
-                           f"use --cluster local") from e
+    if address == LOCAL:
+        how = {"num_cpus": jobs if jobs > 1 else (os.cpu_count() or 1),
+               "include_dashboard": False, "object_store_memory": MIN_OBJECT_STORE}
+        what, tries = "cannot start a local Ray cluster", LOCAL_STARTS
+    else:
+        how, what, tries = {"address": address}, "cannot connect to a Ray cluster there", 1
+    for attempt in range(1, tries + 1):
+        try:
+            ray.init(**how, **quiet)
+            return True
+        except Exception as e:  # noqa: BLE001 - Ray raises plain Exception on a failed start
+            ray.shutdown()  # what the failed start left running
+            if attempt == tries:
+                raise RuntimeError(f"--cluster {address}: {what} ({' '.join(str(e).split())}); "
+                                   f"start one with `ray start --head` and pass the address "
+                                   f"it prints, or use --cluster local") from e
     return True
 
 
