@@ -93,10 +93,13 @@ def run_on_cluster(tasks, address: str, jobs: int, out_dir):
             pool.feed(todo)
             yield from pool.wait(todo)
     finally:
-        pool.stop()
-        if connected:
-            ray.shutdown()
-        remove_stale_temporaries(out_dir)
+        try:
+            pool.stop()
+        finally:
+            if connected:
+                ray.shutdown()
+            if out_dir is not None:
+                remove_stale_temporaries(out_dir)
 
 
 class _Workers:
