@@ -4,8 +4,9 @@
 
 Inputs: --files files of --minutes each, made by looping examples/speech.wav (each file
 starts at another offset, so no two are the same). Rows: the local pool with 2 jobs; the
-Ray run with the cluster's start counted and without it (the cluster is started once,
-timed alone, then the batch joins it); the per-file overhead of Ray against the pool, in %.
+Ray run with the cluster's start counted and without it (the cluster is started first,
+timed alone, and stays idle while the pool runs; the batch then joins it); the per-file
+overhead of Ray against the pool, in %.
 Both runs must write the same bytes; the benchmark says so or fails.
 """
 
@@ -68,12 +69,14 @@ def main(argv=None) -> None:
     src = args.work / "in"
     make_inputs(src, args.files, args.minutes)
     common = {"in_dir": src, "model": args.model, "jobs": WORKERS}
-    pool = _timed(out_dir=args.work / "pool", **common)
+    # The cluster first: its start is timed alone, and a failed start costs no pool run.
     t0 = time.perf_counter()
     ray.init(num_cpus=WORKERS, include_dashboard=False, object_store_memory=100 * 1024 ** 2,
              log_to_driver=False, logging_level=logging.WARNING)
     start = time.perf_counter() - t0
     try:
+        pool = _timed(out_dir=args.work / "pool", **common)
+        print(f"batch --jobs 2: {pool:.1f} s", flush=True)
         on_ray = _timed(out_dir=args.work / "ray", cluster="local", **common)
     finally:
         ray.shutdown()
