@@ -134,6 +134,8 @@ def test_int8_calibrated_on_recorded_speech(tiny_copy):
     q = quantize.quantize_in_place(folder / "generator.onnx", cfg, "int8", force=True,
                                    calibration=speech)
     assert q["kind"] == "int8" and np.isfinite(q["mean_px"])
+    cfg.files = bundle_hashes(folder)  # as export does once the generator is final
+    cfg.save(folder / "model.json")
     kp, _ = load_model(folder).synthesize(np.zeros(40000, np.float32) + 0.01)
     assert kp.shape == (37, 137, 3) and np.all(np.isfinite(kp))
 

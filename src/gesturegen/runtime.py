@@ -285,7 +285,9 @@ class Model:
             vec, meta = self._template_from(template_from)
         else:
             seed = 0 if seed is None else int(seed)
-            vec = templates.sample(seed, cfg.template_dim, self.templates)  # where they live
+            # N(0, I), not templates.sample's fit to the learned templates: on the bundled
+            # default that fit moves seed 0's hands off the canvas (see models/README.md).
+            vec = templates.sample(seed, cfg.template_dim)
             meta = {"mode": "sample", "seed": seed}
         meta["vector"] = [round(float(v), 6) for v in vec]
         return vec, meta
