@@ -63,8 +63,8 @@ def test_render_works_without_fcntl(tmp_path):
     """Windows has no fcntl; the pipe-size tweak is only an optimisation."""
     code = ("import sys; sys.modules['fcntl'] = None\n"
             "import numpy as np\n"
-            "from gesturegen import render\n"
-            "assert render.fcntl is None\n"
+            "from gesturegen import encode, render\n"
+            "assert encode.fcntl is None\n"
             "kp = np.zeros((3, 137, 3), np.float32); kp[:, :8] = (640, 360, 1)\n"
             "render.render_video(kp, sys.argv[1], size=(64, 64))\n"
             "print(render.probe(sys.argv[1])['num_video_frames'])")

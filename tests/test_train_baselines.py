@@ -158,8 +158,8 @@ def test_s2g_exports_like_an_imported_s2g_bundle(synth_speaker, wave_file, tmp_p
     r = cli("export", run, "-o", bundle)
     assert r.exit_code == 0, r.output
     # import-sdt of a released S2G checkpoint writes these files and this configuration
-    assert sorted(p.name for p in bundle.iterdir()) == ["README.md", "generator.onnx",
-                                                        "model.json"]
+    assert sorted(p.name for p in bundle.iterdir()) == [
+        "README.md", "generator.onnx", "generator.opt.json", "generator.opt.onnx", "model.json"]
     cfg = json.loads((bundle / "model.json").read_text())
     assert (cfg["template"]["kind"], cfg["norm"], cfg["hierarchical"]) == ("none", "BN", False)
     assert cfg["model_kind"] == "generator"
