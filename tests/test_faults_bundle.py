@@ -264,3 +264,39 @@ def test_all_zero_example_clip_is_refused(tmp_path):
     with pytest.raises(ValueError, match="no frame of this clip has a detected person"):
         model.synthesize(np.zeros(20000, np.float32) + 0.01,
                          template_from=np.zeros((64, 137, 3), np.float32))
+
+
+@pytest.mark.parametrize("spec", ["3:0.7,", "3:0.7,,1:0.3", ",3:0.7"])
+def test_template_mix_with_a_stray_comma_is_refused(spec):
+    from gesturegen.templates import TemplateError, parse_mix
+
+    with pytest.raises(TemplateError, match="empty item"):
+        parse_mix(spec)
+    assert parse_mix("3:0.7, 1:0.3") == [(3, 0.7), (1, 0.3)]
+
+
+def test_no_np_load_in_the_package_may_unpickle():
+    """Every np.load of a bundle file in the package passes allow_pickle=False."""
+    import ast
+
+    root = Path(__file__).parents[1] / "src" / "gesturegen"
+    loose = []
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "load"
+                    and getattr(node.func.value, "id", None) == "np"
+                    and not any(k.arg == "allow_pickle" for k in node.keywords)):
+                loose.append(f"{path.name}:{node.lineno}")
+    assert not loose, loose
+
+
+@pytest.mark.parametrize("depth", [100_000, 3_000])
+def test_deeply_nested_speaker_stats_is_one_clear_error(tmp_path, depth):
+    pytest.importorskip("torch")
+    from gesturegen.train.import_sdt import parse_speakers_stat
+
+    path = tmp_path / "speakers_stat.py"
+    path.write_text("SPEAKERS_STAT_121 = " + "[" * depth + "]" * depth + "\n")
+    with pytest.raises(ValueError, match="nested too deeply|not valid Python") as info:
+        parse_speakers_stat(path)
+    assert str(path) in str(info.value)

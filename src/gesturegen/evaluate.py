@@ -186,7 +186,7 @@ def _templates_for(bundle: Path, config, mode: str, rng, gt_mu):
         return lambda i: gt_mu[i].astype(np.float32)
     table = bundle / "templates.npy"
     if mode == "train" and table.is_file():
-        rows = np.load(table).astype(np.float32)
+        rows = np.load(table, allow_pickle=False).astype(np.float32)
         return lambda i: rows[rng.integers(len(rows))]
     return lambda i: rng.standard_normal(dim).astype(np.float32)  # N(0, I), as the runtime
 

@@ -106,7 +106,7 @@ def template_plot(model, out_png, data_dir=None, split: str = "test", max_clips=
         panels, notes = [], []
         table = bundle / "templates.npy"
         if table.is_file():
-            rows = np.load(table).astype(np.float64)
+            rows = np.load(table, allow_pickle=False).astype(np.float64)
             mean, comps, ratio, _ = pca(rows)
             panels.append(_panel([(_project(rows, mean, comps), BLUE, "templates")],
                                  f"learned templates: {bundle.name}", _axis_names(ratio)))
@@ -174,7 +174,7 @@ def decode_sheet(model, out_png, directions: int = 3, vae=None) -> dict:
         m = gesturegen.load_model(str(bundle))
         cfg = m.config
         table = bundle / "templates.npy"
-        rows = np.load(table).astype(np.float64) if table.is_file() else None
+        rows = np.load(table, allow_pickle=False).astype(np.float64) if table.is_file() else None
         codes = direction_codes(rows, directions, cfg.template_dim)
         clips = m.decode_template(codes)  # (2k, 64, 2, 121) normalized
         frames = np.concatenate([model_space_to_keypoints(c, cfg)[::SHEET_EVERY] for c in clips])

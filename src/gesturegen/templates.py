@@ -84,8 +84,9 @@ def parse_mix(spec: str) -> list[tuple[int, float]]:
     pairs = []
     for part in str(spec).split(","):
         part = part.strip()
-        if not part:
-            continue
+        if not part:  # "3:0.7," or "3:0.7,,1:0.3": an item is missing, not to be guessed
+            raise TemplateError(f"bad template mix {spec!r}: an empty item; give "
+                                f"INDEX:WEIGHT,INDEX:WEIGHT without a stray comma")
         try:
             k, w = part.split(":")
             pairs.append((int(k), float(w)))

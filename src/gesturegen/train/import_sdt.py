@@ -78,11 +78,17 @@ def parse_speakers_stat(path) -> dict:
                          f"core/datasets/speakers_stat.py") from e
     except SyntaxError as e:
         raise ValueError(f"{path}: not valid Python ({e.msg}, line {e.lineno})") from e
+    except (RecursionError, MemoryError) as e:  # hostile nesting: the parser gives up
+        raise ValueError(f"{path}: nested too deeply to be a statistics table; give the "
+                         f"reference's core/datasets/speakers_stat.py") from e
     tables = {}
     for node in tree.body:
         if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(
                 node.targets[0], ast.Name) and node.targets[0].id.startswith("SPEAKERS_STAT"):
-            tables[node.targets[0].id] = _literal(node.value, str(path))
+            try:
+                tables[node.targets[0].id] = _literal(node.value, str(path))
+            except (RecursionError, MemoryError) as e:
+                raise ValueError(f"{path}: nested too deeply to be a statistics table") from e
     if not tables:
         raise ValueError(f"{path}: no SPEAKERS_STAT_* tables found; give the reference's "
                          f"core/datasets/speakers_stat.py")
