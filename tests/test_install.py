@@ -73,10 +73,10 @@ def test_render_works_without_fcntl(tmp_path):
     assert proc.stdout.strip() == "3"
 
 
-MY_COMMANDS = ("synth", "render", "info", "export", "import-sdt")
+Q_V_COMMANDS = ("synth", "render", "info", "export", "import-sdt")
 
 
-@pytest.mark.parametrize("name", MY_COMMANDS)
+@pytest.mark.parametrize("name", Q_V_COMMANDS)
 def test_every_option_has_help_and_q_v_after_the_subcommand(name):
     command = cli.main.get_command(None, name)
     options = [p for p in command.params if isinstance(p, click.Option)]
@@ -96,3 +96,38 @@ def test_verbose_after_the_subcommand_shows_the_traceback(tmp_path):
     assert plain.exit_code == loud.exit_code == 1
     assert "Traceback" not in plain.output and "Traceback" in loud.output
     assert json.dumps("bad.wav")[1:-1] in plain.output
+
+
+def _all_commands(group, prefix=()):
+    for name in group.list_commands(None):
+        command = group.get_command(None, name)
+        if isinstance(command, click.Group):
+            yield from _all_commands(command, prefix + (name,))
+        else:
+            yield " ".join(prefix + (name,)), command
+
+
+def test_every_option_of_every_command_has_help_and_one_output_spelling():
+    for name, command in _all_commands(cli.main):
+        for p in command.params:
+            if not isinstance(p, click.Option):
+                continue
+            assert p.help and len(p.help) > 10, (name, p.opts)
+            if "-o" in p.opts:
+                assert "--output" in p.opts, (name, p.opts)  # --out stays as an alias
+
+
+def test_quiet_batch_prints_nothing_when_all_went_well(tmp_path):
+    import shutil
+
+    tiny = str(REPO / "tests" / "fixtures" / "tiny_bundle")
+    src = tmp_path / "in"
+    src.mkdir()
+    shutil.copy(REPO / "examples" / "speech.wav", src / "a.wav")
+    ok = CliRunner().invoke(cli.main, ["batch", str(src), "-o", str(tmp_path / "o"),
+                                       "--model", tiny, "-q"])
+    assert ok.exit_code == 0 and ok.output.strip() == "", ok.output
+    (src / "b.wav").write_text("not audio")
+    bad = CliRunner().invoke(cli.main, ["batch", str(src), "-o", str(tmp_path / "o"),
+                                        "--model", tiny, "-q"])
+    assert bad.exit_code == 1 and "b.wav" in bad.output  # failures are never silenced

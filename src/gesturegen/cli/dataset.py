@@ -22,7 +22,7 @@ def dataset():
 
 
 @dataset.command()
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Dataset root; the speaker folder is made inside it.")
 @click.option("--clips", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Number of 64-frame clips (4.27 s each).")
@@ -96,7 +96,7 @@ def stats(ctx, speaker_dir):
               help="A plain video of the speaker, tracked here with MediaPipe (needs "
                    "mediapipe, see the README); repeat for more videos. Replaces "
                    "--keypoints and --audio.")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Dataset root; the speaker folder is made inside it.")
 @click.option("--speaker", required=True, help="Speaker folder name.")
 @click.option("--fps", type=click.FloatRange(min=1.0, max=240.0), default=None,
@@ -148,7 +148,7 @@ def _import_videos(ctx, videos, out_dir, speaker, overwrite):
               help="Row of processed_137.csv (0-based).")
 @click.option("--clips", "count", type=click.IntRange(min=1, max=64), default=6,
               show_default=True, help="Clips on a contact sheet (.png), one row each.")
-@click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
+@click.option("-o", "--output", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
               help="MP4 of the clip with its audio, or a PNG contact sheet of several.")
 @click.pass_context
 def show(ctx, speaker_dir, clip, count, out_path):

@@ -15,7 +15,8 @@ SPLITS = ["train", "dev", "val", "test"]
                    "fly, needs torch) or a bundled name. Repeat for one row per model.")
 @click.option("--data", "data_dir", required=True, type=click.Path(exists=True, file_okay=False),
               help="Speaker folder of an SDT-layout dataset (processed_137.csv, stats.json).")
-@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS))
+@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS),
+              help="Which clips of the dataset (the CSV's dataset column).")
 @click.option("--vae", default=None, metavar="BUNDLE|RUN|NAME",
               help="Model whose template encoder is FTD's extractor (default: the first "
                    "--model that has one). FTD values from different VAEs are not comparable.")
@@ -27,7 +28,8 @@ SPLITS = ["train", "dev", "val", "test"]
               type=click.Choice(TEMPLATE_MODES),
               help="train: a random learned template per clip (the reference's test setting); "
                    "normal: N(0, I) draws; gt: the VAE code of the ground-truth clip.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Seed of the template draws and clip choice: same seed, same numbers.")
 @click.option("-o", "--output", default="results.json", show_default=True, type=click.Path(),
               help="JSON results; a CSV of the table is written beside it.")
 @click.pass_context
@@ -53,15 +55,19 @@ def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mod
                    "against generated clips encoded by the VAE).")
 @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False), default=None,
               help="Speaker folder whose clips are encoded for the second panel.")
-@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS))
-@click.option("--max-clips", default=DEFAULT_MAX_CLIPS, show_default=True, type=click.IntRange(0))
+@click.option("--split", default="test", show_default=True, type=click.Choice(SPLITS),
+              help="Which clips of the dataset (the CSV's dataset column).")
+@click.option("--max-clips", default=DEFAULT_MAX_CLIPS, show_default=True, type=click.IntRange(0),
+              help="Evenly spaced clips of the split to encode; 0 = all.")
 @click.option("--decode", type=click.Path(dir_okay=False), default=None,
               help="PNG contact sheet: the VAE decoder's gestures for the top PCA directions of "
                    "the templates (+) and their opposites (-).")
-@click.option("--directions", default=3, show_default=True, type=click.IntRange(1, 8))
+@click.option("--directions", default=3, show_default=True, type=click.IntRange(1, 8),
+              help="Principal directions of the template space decoded in --decode.")
 @click.option("--vae", default=None, metavar="BUNDLE|RUN|NAME",
               help="Model whose template VAE encodes and decodes (default: MODEL's own).")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Seed of the template draws and clip choice: same seed, same numbers.")
 @click.pass_context
 def templates(ctx, model, plot, data_dir, split, max_clips, decode, directions, vae, seed):
     """Pictures of a model's template space (the paper's PCA and semantic-symmetry figures)."""

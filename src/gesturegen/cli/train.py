@@ -14,7 +14,7 @@ PRESETS = ["sdt", "small", "tiny"]
               help="What to train (required unless --resume).")
 @click.option("--data", type=click.Path(file_okay=False), default=None,
               help="Speaker folder in the SDT layout (processed_137.csv, stats.json).")
-@click.option("-o", "--out", type=click.Path(), default=None, help="Run folder to create.")
+@click.option("-o", "--output", "--out", "out", type=click.Path(), default=None, help="Run folder to create.")
 @click.option("--preset", type=click.Choice(PRESETS), default="sdt", show_default=True,
               help="Model size: sdt (paper), small (CPU), tiny (tests).")
 @click.option("--epochs", type=int, default=None, help="Epochs to train [default: 100].")
@@ -28,13 +28,15 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--lr-schedule", type=click.Choice(["multistep", "none"]), default="multistep",
               show_default=True, help="x0.1 at epochs E-10 and E-2 (90%/98% of --steps).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
-              show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+              show_default=True, help="Where to train; auto picks CUDA when torch sees a GPU.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the weights, templates and data order: same seed, same run.")
 @click.option("--norm", type=click.Choice(["BN", "IN", "IN*"]), default=None,
               help="Normalisation [default: IN* for generators, BN for the VAE].")
 @click.option("--global-pose", is_flag=True,
               help="Global neck-relative poses instead of the hierarchical form.")
-@click.option("--template-dim", type=int, default=32, show_default=True)
+@click.option("--template-dim", type=int, default=32, show_default=True,
+              help="Size of the template vector (the paper's 32).")
 @click.option("--vae", type=click.Path(file_okay=False), default=None,
               help="A `--recipe vae` run whose mu are the fixed templates (sdt-vae).")
 @click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
