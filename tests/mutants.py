@@ -1,0 +1,182 @@
+"""Hand-made mutation check: does the suite catch the one-line slips a real bug would be?
+
+    python tests/mutants.py                 # every slip below, each with its own tests
+    python tests/mutants.py --list          # names only
+    python tests/mutants.py NAME [NAME ...] # some of them
+    python tests/mutants.py --all-tests NAME  # run the whole suite instead of the named tests
+    python tests/mutants.py --no-guards     # without tests/test_guards_*.py: what else misses
+
+Each slip is one or two (file, old line, new line) replacements. For each, the tree (src/,
+tests/, pyproject.toml) is copied to a temporary folder, the slip is applied there (the old
+line must occur exactly once; a slip whose line has changed is reported as stale, not as
+caught), the slip's tests run with that copy first on the path, and the slip counts as
+caught when pytest fails. The working tree is never modified. Exit status: 0 when every
+applicable slip is caught, 1 when one survives or is stale.
+
+Not a test module (pytest collects test_*.py only); it is how the guard tests were checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+COPY = ("src", "tests", "pyproject.toml")
+SKIP = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+GUARDS = "test_guards_"  # the files written to catch these slips
+
+
+@dataclass
+class Slip:
+    name: str
+    edits: list  # [(file relative to the root, old line, new line)], compared stripped
+    tests: list  # pytest arguments: files or node ids
+    group: str = "issue"  # "issue": the 11 (+1) first listed; "own": later ones
+
+
+S, T = "src/gesturegen/", "tests/"
+SLIPS = [
+    # -- the issue's eleven, plus the fragile twelfth --------------------------------------
+    Slip("skeleton-ears", [(S + "skeleton.py",
+         "KEEP_122 = np.array(list(range(0, 8)) + [15, 16] + list(range(25, 137)))",
+         "KEEP_122 = np.array(list(range(0, 8)) + [17, 18] + list(range(25, 137)))")],
+         [T + "test_guards_core.py", T + "test_skeleton.py"]),
+    Slip("skeleton-right-hand-on-left-wrist", [
+        (S + "skeleton.py", "xy[..., HAND_RIGHT_121] -= xy[..., HAND_ROOT_RIGHT, None]",
+         "xy[..., HAND_RIGHT_121] -= xy[..., HAND_ROOT_LEFT, None]"),
+        (S + "skeleton.py", "xy[..., HAND_RIGHT_121] += xy[..., HAND_ROOT_RIGHT, None]",
+         "xy[..., HAND_RIGHT_121] += xy[..., HAND_ROOT_LEFT, None]")],
+         [T + "test_guards_core.py", T + "test_skeleton.py"]),
+    Slip("runtime-windows-read-from-zero", [(S + "runtime.py",
+         "chunk = self._run(wave[a:], stop - start, vector)",
+         "chunk = self._run(wave, stop - start, vector)")],
+         [T + "test_guards_runtime.py", T + "test_runtime_windows.py"]),
+    Slip("runtime-template-index-truthy", [(S + "runtime.py",
+         "elif template_index is not None:", "elif template_index:")],
+         [T + "test_guards_runtime.py", T + "test_runtime_synth.py"]),
+    Slip("runtime-canvas-scale-max", [(S + "runtime.py",
+         "k = min(canvas[0] / cfg.canvas[0], canvas[1] / cfg.canvas[1])",
+         "k = max(canvas[0] / cfg.canvas[0], canvas[1] / cfg.canvas[1])")],
+         [T + "test_guards_runtime.py", T + "test_runtime_synth.py"]),
+    Slip("templates-example-tail-dropped", [(S + "templates.py",
+         "starts.append(num_frames - CLIP_FRAMES)", "pass")],
+         [T + "test_guards_core.py", T + "test_runtime_synth.py"]),
+    Slip("batch-resume-is-file", [(S + "batch.py",
+         "if dst.exists() and not overwrite:", "if dst.is_file() and not overwrite:")],
+         [T + "test_guards_io.py", T + "test_batch.py"]),
+    Slip("metrics-lip-global-max", [(S + "metrics.py",
+         "per_clip = np.abs(d - dh).mean(axis=-1) / (dh.max(axis=-1) + LIP_EPS)",
+         "per_clip = np.abs(d - dh).mean(axis=-1) / (dh.max() + LIP_EPS)")],
+         [T + "test_guards_core.py", T + "test_metrics.py"]),
+    Slip("render-finger-colour-off-by-one", [(S + "render.py",
+         "finger = (local - 1) // 4", "finger = local // 4")],
+         [T + "test_guards_io.py", T + "test_render.py"]),
+    Slip("export-parity-tolerance-loose", [(S + "train/export.py",
+         "PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch",
+         "PARITY_TOL = 1e-2  # max abs difference of normalized poses, fp32 onnxruntime vs torch")],
+         [T + "test_guards_train.py", T + "test_export.py"]),
+    Slip("import-sdt-bn-key", [(S + "train/import_sdt.py",
+         'return "BN" if any(k.endswith("norm.running_mean") for k in weights) else default',
+         'return "BN" if any(k.endswith("bn.running_mean") for k in weights) else default')],
+         [T + "test_guards_train.py", T + "test_import_sdt.py"]),
+    Slip("models-in-and-in-star-swapped", [(S + "train/models.py",
+         'return nn.InstanceNorm1d(channels) if norm == "IN" else ChannelNorm()',
+         'return nn.InstanceNorm1d(channels) if norm == "IN*" else ChannelNorm()')],
+         [T + "test_guards_train.py", T + "test_train_models.py"]),
+]
+
+
+def _edit(tree: Path, rel: str, old: str, new: str) -> str | None:
+    """Replace the one line of `rel` whose stripped text is `old`; None, or why it cannot."""
+    path = tree / rel
+    if not path.is_file():
+        return f"{rel} is missing"
+    lines = path.read_text().splitlines(keepends=True)
+    hits = [i for i, line in enumerate(lines) if line.strip() == old.strip()]
+    if len(hits) != 1:
+        return f"{rel}: line found {len(hits)} times: {old.strip()!r}"
+    line = lines[hits[0]]
+    indent = line[:len(line) - len(line.lstrip())]
+    lines[hits[0]] = indent + new.strip() + "\n"
+    path.write_text("".join(lines))
+    return None
+
+
+def run_slip(slip: Slip, all_tests: bool = False, guards: bool = True,
+             timeout: int = 600) -> tuple[str, str]:
+    """-> (verdict caught|survived|stale, detail) for one slip in a fresh copy of the tree."""
+    with tempfile.TemporaryDirectory(prefix="gesturegen-mutant-") as tmp:
+        tree = Path(tmp)
+        for item in COPY:
+            src = ROOT / item
+            if src.is_dir():
+                shutil.copytree(src, tree / item, ignore=SKIP)
+            else:
+                shutil.copy2(src, tree / item)
+        for rel, old, new in slip.edits:
+            problem = _edit(tree, rel, old, new)
+            if problem:
+                return "stale", problem
+        env = dict(os.environ, PYTHONPATH=str(tree / "src"), PYTHONDONTWRITEBYTECODE="1")
+        tests = ["tests"] if all_tests else [t for t in slip.tests
+                                             if (tree / t.split("::")[0]).exists()]
+        if not guards:  # the suite as it was before the guard tests: does it see the slip?
+            tests = [t for t in tests if not Path(t).name.startswith(GUARDS)]
+            tests += ["--ignore-glob", f"tests/{GUARDS}*"] if all_tests else []
+        if not tests:
+            return "stale", "none of its tests exist"
+        cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
+        try:
+            out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True,
+                                 timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return "caught", f"timed out after {timeout} s"
+        tail = (out.stdout.strip().splitlines() or [""])[-1]
+        if out.returncode == 0:
+            return "survived", tail
+        if out.returncode in (1, 2, 3):  # failures, interrupted (an import error), internal
+            failed = [ln.split(" ")[1] for ln in out.stdout.splitlines()
+                      if ln.startswith(("FAILED ", "ERROR "))]
+            return "caught", (failed[0] if failed else tail)
+        return "stale", f"pytest exit {out.returncode}: {tail}"  # 4 usage, 5 nothing ran
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", help="slips to run (default: all)")
+    ap.add_argument("--list", action="store_true", help="print the slips and exit")
+    ap.add_argument("--group", choices=("issue", "own"), help="only this group")
+    ap.add_argument("--all-tests", action="store_true", help="run the whole suite per slip")
+    ap.add_argument("--no-guards", action="store_true",
+                    help=f"leave out tests/{GUARDS}*.py (shows what the rest of the suite misses)")
+    args = ap.parse_args(argv)
+    slips = [s for s in SLIPS if (not args.names or s.name in args.names)
+             and (args.group is None or s.group == args.group)]
+    unknown = set(args.names) - {s.name for s in SLIPS}
+    if unknown:
+        ap.error(f"unknown slips: {', '.join(sorted(unknown))} (see --list)")
+    if args.list:
+        for s in slips:
+            print(f"{s.group:5}  {s.name:40}  {', '.join(e[0] for e in s.edits)}")
+        return 0
+    counts = {"caught": 0, "survived": 0, "stale": 0}
+    for s in slips:
+        t0 = time.monotonic()
+        verdict, detail = run_slip(s, args.all_tests, guards=not args.no_guards)
+        counts[verdict] += 1
+        print(f"{verdict:8}  {s.name:40}  {time.monotonic() - t0:5.1f} s  {detail}", flush=True)
+    print(f"{counts['caught']} caught, {counts['survived']} survived, {counts['stale']} stale "
+          f"of {len(slips)}")
+    return 0 if counts["survived"] == counts["stale"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
