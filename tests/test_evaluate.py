@@ -212,13 +212,17 @@ def test_evaluate_cli_two_models_table_json_csv(world, tmp_path):
     res = json.loads(out.read_text())
     assert [x["model"] for x in res["rows"]] == ["vae_model", "plain_model"]
     assert res["data"]["num_clips"] == 5 and len(res["extractor"]["sha256"]) == 64
-    for row in res["rows"]:
-        assert row["l2"] > 0 and 0 <= row["lip_sync_error"] and row["ftd_mu"] >= 0
+    for row in res["rows"]:  # random-weight models: every error is strictly above the 0 of
+        # the perfect model (test above), so a score of a clip against itself would show here
+        assert row["l2"] > 1 and row["lip_sync_error"] > 1e-3 and row["ftd_mu"] > 1e-3
+    assert res["rows"][0]["l2"] != res["rows"][1]["l2"]
     assert res["rows"][0]["sample_diversity"] > 0  # templates differ between the 2 samples
     assert res["rows"][1]["sample_diversity"] == pytest.approx(0.0, abs=1e-4)  # no template
     lines = list(csv.DictReader(out.with_suffix(".csv").open()))
     assert [x["model"] for x in lines] == ["vae_model", "plain_model", "(ground truth)"]
-    assert float(lines[0]["l2"]) == pytest.approx(res["rows"][0]["l2"])
+    for line, row in zip(lines, res["rows"]):
+        for key in ("l2", "lip_sync_error", "ftd_mu"):
+            assert float(line[key]) == pytest.approx(row[key], rel=1e-3), key
 
 
 def test_evaluate_bad_inputs(world, tmp_path):

@@ -103,9 +103,17 @@ def test_frechet_matches_scipy_sqrtm_and_survives_singular_covariances():
     covmean = scipy_linalg.sqrtm(s1 @ s2).real
     ref = np.sum((x.mean(0) - y.mean(0)) ** 2) + np.trace(s1 + s2 - 2 * covmean)
     assert M.frechet_from_samples(x, y) == pytest.approx(ref, rel=1e-8)
-    # fewer samples than dimensions: rank-deficient covariances, still finite and >= 0
-    d = M.frechet_from_samples(rng.normal(size=(5, 32)), rng.normal(size=(6, 32)))
-    assert np.isfinite(d) and d >= 0
+    # Fewer samples than dimensions: rank-deficient covariances. The distance stays a
+    # distance: zero to itself, symmetric, a pure shift gives its square, and it is at least
+    # the means' term (the covariance term is a squared Bures distance, >= 0).
+    a, b = rng.normal(size=(5, 32)), rng.normal(size=(6, 32)) * 2
+    assert abs(M.frechet_from_samples(a, a)) < 1e-6
+    d = M.frechet_from_samples(a, b)
+    assert d == pytest.approx(M.frechet_from_samples(b, a), rel=1e-6)
+    shift = rng.normal(size=32)
+    assert M.frechet_from_samples(a, a + shift) == pytest.approx(shift @ shift, rel=1e-6)
+    gap = a.mean(0) - b.mean(0)
+    assert d > gap @ gap + 1.0  # b's spread is 4x a's: the covariance term is well above 0
     with pytest.raises(ValueError, match="at least 2"):
         M.frechet_from_samples(x[:1], y)
     with pytest.raises(ValueError, match="must be"):

@@ -14,8 +14,8 @@ from click.testing import CliRunner
 
 from gesturegen import skeleton
 from gesturegen.cli import main
-from gesturegen.runtime import keypoints_to_model_space, load_model
-from gesturegen.templates import TemplateError
+from gesturegen.runtime import keypoints_to_model_space, load_model, model_space_to_keypoints
+from gesturegen.templates import TemplateError, sample
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 SR = 16000
@@ -52,8 +52,10 @@ def test_seed_modes(model):
     a, ma = model.synthesize(w)
     b, mb = model.synthesize(w, seed=0)
     c, mc = model.synthesize(w, seed=5)
-    assert np.array_equal(a, b) and ma["template"] == mb["template"] == {**mb["template"]}
-    assert ma["template"]["mode"] == "sample" and ma["template"]["seed"] == 0
+    draw = [round(float(v), 6) for v in sample(0, 8)]
+    assert np.array_equal(a, b) and ma["template"] == mb["template"] == {
+        "mode": "sample", "seed": 0, "vector": draw}
+    assert mc["template"]["seed"] == 5 and mc["template"]["vector"] != draw
     assert not np.array_equal(a, c)
 
 
@@ -89,9 +91,13 @@ def test_template_from_example(model, tmp_path):
     out, m2 = model.synthesize(_wave(20000), template_from=path)
     assert m2["template"]["example"] == "clip.json" and np.allclose(
         m2["template"]["vector"], vec, atol=1e-2)  # JSON keeps 0.01 px
-    # Our own output, mapped back to model space, is the denormalisation's inverse.
-    back = keypoints_to_model_space(kp, model.config)
-    assert back.shape == (len(kp), 2, 121) and np.all(np.isfinite(back))
+    # Model space -> pixels -> model space is the identity for poses whose shoulders sit at
+    # the mean (the way back rescales by the shoulder width, which these keep).
+    poses = np.clip(np.random.default_rng(4).standard_normal((30, 2, 121)), -3, 3)
+    poses[:, :, [1, 4]] = 0.0  # 121 indices of the two shoulders
+    pixels = model_space_to_keypoints(poses.astype(np.float32), model.config)
+    back = keypoints_to_model_space(pixels, model.config)
+    np.testing.assert_allclose(back, poses, atol=1e-3)
     with pytest.raises(ValueError, match="at least 64 frames"):
         model.synthesize(_wave(20000), template_from=kp[:40])
 
