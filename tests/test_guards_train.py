@@ -1,7 +1,8 @@
-"""Guards on the torch side: which norm a 1-D block uses, a BN checkpoint imports as BN, and
-an export whose graph is off by 1e-3 is refused."""
+"""Guards on the torch side: which norm a 1-D block uses, a BN checkpoint imports as BN, an
+export whose graph is off by 1e-3 is refused, the LR schedule and the template LR scale."""
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +12,10 @@ torch = pytest.importorskip("torch")
 from gesturegen.train import build_generator, export  # noqa: E402
 from gesturegen.train.import_sdt import generator_from_state, load_state_dict  # noqa: E402
 from gesturegen.train.models import ConvNormAct  # noqa: E402
+from test_train_fixtures import one_torch_thread, tiny_speaker  # noqa: E402,F401
 
 DIM = 8
+TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 
 
 def _blocks(module):
@@ -80,3 +83,62 @@ def test_export_refuses_a_graph_off_by_1e_3(tmp_path, monkeypatch):
     worst = float(str(err.value).split("by ")[1].split(" ")[0])
     assert 5e-4 < worst < 2e-3  # the shift was measured, and it is what was refused
     assert not out.exists() and not list(tmp_path.glob(".bundle*"))  # nothing left behind
+
+
+def test_lr_steps_down_at_90_and_98_percent_and_templates_keep_their_scale(tiny_speaker,
+                                                                            tmp_path):
+    from gesturegen.train.loop import train
+    from gesturegen.train.runs import load_checkpoint, read_metrics
+    from gesturegen.train.setup import TrainOptions
+
+    run = tmp_path / "r"
+    train(TrainOptions(data=tiny_speaker, out=str(run), preset="tiny", batch_size=4,
+                       quiet=True, recipe="sdt-bp", steps=10, lr=1e-3, template_lr_scale=10.0))
+    lrs = [m["lr"] for m in read_metrics(run) if "lr" in m]
+    # Step k (1-based) runs at the LR of step index k - 1; marks at round(9.0) and round(9.8).
+    assert lrs == pytest.approx([1e-3] * 9 + [1e-4])
+    state = load_checkpoint(str(run / "checkpoints" / "last.pt"))
+    groups = {k: v["param_groups"][0]["lr"] for k, v in state["optimizers"].items()}
+    assert groups == pytest.approx({"model": 1e-4, "templates": 1e-3})  # templates x 10
+
+
+def _bf16_values(model, name):
+    init = next(i for i in model.graph.initializer if i.name == name + "_bf16")
+    bits = np.frombuffer(init.raw_data, np.uint16).astype(np.uint32) << 16
+    return bits.view(np.float32).reshape(tuple(init.dims))
+
+
+def test_bf16_weights_are_rounded_to_nearest(tmp_path):
+    import onnx
+    from onnx import numpy_helper
+
+    from gesturegen.train import quantize
+
+    src = TINY / "generator.onnx"
+    quantize._to_bf16(src, tmp_path / "g.onnx")
+    before = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(src)).graph.initializer}
+    after = onnx.load(str(tmp_path / "g.onnx"))
+    stored = [i.name[:-5] for i in after.graph.initializer if i.name.endswith("_bf16")]
+    assert stored
+    for name in stored:
+        w, got = before[name].astype(np.float32), _bf16_values(after, name)
+        # bf16 keeps 8 significant bits: a step is 2^(e - 7) for |w| in [2^e, 2^(e+1)).
+        # Rounding is off by at most half a step; truncation would be off by up to a whole one.
+        e = np.floor(np.log2(np.maximum(np.abs(w), 1e-30)))
+        assert np.all(np.abs(got - w) <= 2.0 ** (e - 8)), name
+
+
+def test_int8_leaves_the_first_conv_in_float(tmp_path):
+    import onnx
+
+    from gesturegen.config import ModelConfig
+    from gesturegen.train import quantize
+
+    cfg = ModelConfig.load(TINY / "model.json")
+    dst = tmp_path / "int8.onnx"
+    quantize.quantize_generator(TINY / "generator.onnx", dst, "int8", cfg)
+    graph = onnx.load(str(dst)).graph
+    made_by = {out: n.op_type for n in graph.node for out in n.output}
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    quantized = [made_by.get(n.input[1]) == "DequantizeLinear" for n in convs]
+    assert not quantized[0] and all(quantized[1:]), quantized
