@@ -6,12 +6,12 @@
     python tests/mutants.py --all-tests NAME  # run the whole suite instead of the named tests
     python tests/mutants.py --no-guards     # without tests/test_guards_*.py: what else misses
 
-Each slip is one or two (file, old line, new line) replacements. For each, the tree (src/,
-tests/, pyproject.toml) is copied to a temporary folder, the slip is applied there (the old
-line must occur exactly once; a slip whose line has changed is reported as stale, not as
-caught), the slip's tests run with that copy first on the path, and the slip counts as
-caught when pytest fails. The working tree is never modified. Exit status: 0 when every
-applicable slip is caught, 1 when one survives or is stale.
+Each slip is one or two (file, old text, new text) replacements within one line. For each,
+the tree (src/, tests/, pyproject.toml) is copied to a temporary folder, the slip is applied
+there (the old text must be on exactly one line; a slip whose line has changed is reported
+as stale, not as caught), the slip's tests run with that copy first on the path, and the
+slip counts as caught when pytest fails. The working tree is never modified. Exit status:
+0 when every applicable slip is caught, 1 when one survives or is stale.
 
 Not a test module (pytest collects test_*.py only); it is how the guard tests were checked.
 """
@@ -37,9 +37,9 @@ GUARDS = "test_guards_"  # the files written to catch these slips
 @dataclass
 class Slip:
     name: str
-    edits: list  # [(file relative to the root, old line, new line)], compared stripped
+    edits: list  # [(file relative to the root, old text, new text)], old on one line only
     tests: list  # pytest arguments: files or node ids
-    group: str = "issue"  # "issue": the 11 (+1) first listed; "own": later ones
+    group: str = "issue"  # "issue": the 11 (+1) first listed; "own": later; "asserts"
 
 
 S, T = "src/gesturegen/", "tests/"
@@ -80,8 +80,7 @@ SLIPS = [
          "finger = (local - 1) // 4", "finger = local // 4")],
          [T + "test_guards_io.py", T + "test_render.py"]),
     Slip("export-parity-tolerance-loose", [(S + "train/export.py",
-         "PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch",
-         "PARITY_TOL = 1e-2  # max abs difference of normalized poses, fp32 onnxruntime vs torch")],
+         "PARITY_TOL = 1e-4", "PARITY_TOL = 1e-2")],
          [T + "test_guards_train.py", T + "test_export.py"]),
     Slip("import-sdt-bn-key", [(S + "train/import_sdt.py",
          'return "BN" if any(k.endswith("norm.running_mean") for k in weights) else default',
@@ -91,14 +90,14 @@ SLIPS = [
          'return nn.InstanceNorm1d(channels) if norm == "IN" else ChannelNorm()',
          'return nn.InstanceNorm1d(channels) if norm == "IN*" else ChannelNorm()')],
          [T + "test_guards_train.py", T + "test_train_models.py"]),
-    # -- fifteen more, in modules the first twelve do not touch -----------------------------
+    # -- more, in modules the first twelve do not touch ------------------------------------
     Slip("writers-openpose-hands-swapped", [
-        (S + "writers.py", '("hand_left_keypoints_2d", 21, 95),', '("hand_left_keypoints_2d", 21, 116),'),
-        (S + "writers.py", '("hand_right_keypoints_2d", 21, 116),', '("hand_right_keypoints_2d", 21, 95),')],
+        (S + "writers.py", '"hand_left_keypoints_2d", 21, 95', '"hand_left_keypoints_2d", 21, 116'),
+        (S + "writers.py", '"hand_right_keypoints_2d", 21, 116',
+         '"hand_right_keypoints_2d", 21, 95')],
          [T + "test_guards_io.py", T + "test_writers.py"], "own"),
     Slip("writers-last-person", [(S + "writers.py",
-         "return _person_keypoints(people[0], path)  # several people: the first, as OpenPose lists them",
-         "return _person_keypoints(people[-1], path)")],
+         "_person_keypoints(people[0], path)", "_person_keypoints(people[-1], path)")],
          [T + "test_guards_io.py", T + "test_writers.py"], "own"),
     Slip("writers-frames-sorted-as-text", [(S + "writers.py",
          "return (0, int(m.group(1)), p.name) if m else (1, 0, p.name)",
@@ -109,8 +108,7 @@ SLIPS = [
          "out[..., 2] = np.round(kp[..., 2].astype(np.float64), XY_DECIMALS)")],
          [T + "test_guards_io.py", T + "test_writers.py"], "own"),
     Slip("writers-folder-guard-any", [(S + "writers.py",
-         'return all(p.is_file() and p.name.endswith("_keypoints.json") for p in path.iterdir())',
-         'return any(p.is_file() and p.name.endswith("_keypoints.json") for p in path.iterdir())')],
+         "return all(p.is_file() and p.name", "return any(p.is_file() and p.name")],
          [T + "test_guards_io.py", T + "test_writers.py"], "own"),
     Slip("import-clip-audio-at-source-fps", [(S + "data/openpose_import.py",
          "a0 = round(start * SAMPLE_RATE / FPS)", "a0 = round(start * SAMPLE_RATE / fps)")],
@@ -120,8 +118,7 @@ SLIPS = [
          "short = good[nxt] - good[nxt - 1] - 1 < max_gap")],
          [T + "test_guards_io.py", T + "test_data_import.py"], "own"),
     Slip("import-train-overlaps-dev", [(S + "data/openpose_import.py",
-         'bounds = {"train": (0, n - 2 * tail), "dev": (n - 2 * tail, n - tail), "test": (n - tail, n)}',
-         'bounds = {"train": (0, n - tail), "dev": (n - 2 * tail, n - tail), "test": (n - tail, n)}')],
+         'bounds = {"train": (0, n - 2 * tail),', 'bounds = {"train": (0, n - tail),')],
          [T + "test_guards_io.py", T + "test_data_import.py"], "own"),
     Slip("sdt-missing-if-either-coordinate", [(S + "data/sdt.py",
          "return np.any((xy[..., 0, :] <= MISSING_PX) & (xy[..., 1, :] <= MISSING_PX), axis=-1)",
@@ -166,21 +163,27 @@ SLIPS = [
          'kb = model_space_to_keypoints(sb.run(["poses"], feeds)[0][0], cfg)',
          'kb = model_space_to_keypoints(sa.run(["poses"], feeds)[0][0], cfg)')],
          [T + "test_guards_train.py", T + "test_export.py"], "own"),
+    # -- slips only the rewritten always-true asserts can see -------------------------------
+    Slip("runtime-example-not-parted", [(S + "runtime.py",
+         "xy = skeleton.to_hierarchical(xy)", "xy = xy")],
+         [T + "test_runtime_synth.py"], "asserts"),
+    Slip("evaluate-lip-error-of-gt-against-itself", [(S + "evaluate.py",
+         '"lip_sync_error": M.lip_sync_error(flat, gt_rep)',
+         '"lip_sync_error": M.lip_sync_error(gt_rep, gt_rep)')],
+         [T + "test_evaluate.py"], "asserts"),
 ]
 
 
 def _edit(tree: Path, rel: str, old: str, new: str) -> str | None:
-    """Replace the one line of `rel` whose stripped text is `old`; None, or why it cannot."""
+    """Replace `old` by `new` in the one line of `rel` that holds it; None, or why it cannot."""
     path = tree / rel
     if not path.is_file():
         return f"{rel} is missing"
     lines = path.read_text().splitlines(keepends=True)
-    hits = [i for i, line in enumerate(lines) if line.strip() == old.strip()]
+    hits = [i for i, line in enumerate(lines) if old in line]
     if len(hits) != 1:
-        return f"{rel}: line found {len(hits)} times: {old.strip()!r}"
-    line = lines[hits[0]]
-    indent = line[:len(line) - len(line.lstrip())]
-    lines[hits[0]] = indent + new.strip() + "\n"
+        return f"{rel}: {old!r} is on {len(hits)} lines, not one"
+    lines[hits[0]] = lines[hits[0]].replace(old, new)
     path.write_text("".join(lines))
     return None
 
@@ -228,7 +231,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", help="slips to run (default: all)")
     ap.add_argument("--list", action="store_true", help="print the slips and exit")
-    ap.add_argument("--group", choices=("issue", "own"), help="only this group")
+    ap.add_argument("--group", choices=("issue", "own", "asserts"), help="only this group")
     ap.add_argument("--all-tests", action="store_true", help="run the whole suite per slip")
     ap.add_argument("--no-guards", action="store_true",
                     help=f"leave out tests/{GUARDS}*.py (shows what the rest of the suite misses)")

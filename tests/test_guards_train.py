@@ -1,5 +1,6 @@
-"""Guards on the torch side: which norm a 1-D block uses, a BN checkpoint imports as BN, an
-export whose graph is off by 1e-3 is refused, the LR schedule and the template LR scale."""
+"""Guards on the torch side: which norm a 1-D block uses, a BN checkpoint imports as BN, the
+data order, the LR schedule and template LR scale, bf16 rounding, which convs int8 quantizes,
+and an export whose graph is off by 1e-3 is refused (last: the export is the slow part)."""
 
 import copy
 from pathlib import Path
@@ -61,30 +62,6 @@ def test_a_batchnorm_generator_imports_as_batchnorm(tmp_path):
         torch.testing.assert_close(got(mel, 64, tpl), gen(mel, 64, tpl))
 
 
-def test_export_refuses_a_graph_off_by_1e_3(tmp_path, monkeypatch):
-    from gesturegen.config import ModelConfig
-
-    torch.manual_seed(0)
-    gen = build_generator("tiny", template_dim=DIM).eval()
-    real_export = export.export_generator
-
-    def export_shifted(generator, path):  # the graph written is the model + 1e-3 everywhere
-        shifted = copy.deepcopy(generator)
-        with torch.no_grad():
-            shifted.decoder[-1].bias.add_(1e-3)  # the 1x1 head to the 242 pose channels
-        real_export(shifted, path)
-
-    monkeypatch.setattr(export, "export_generator", export_shifted)
-    cfg = ModelConfig(name="shifted", mean=[0.0] * 242, std=[1.0] * 242, template_kind="bp",
-                      template_dim=DIM, preset="tiny")
-    out = tmp_path / "bundle"
-    with pytest.raises(RuntimeError, match="parity check failed") as err:
-        export.write_bundle(out, gen, cfg, templates=np.zeros((2, DIM)))
-    worst = float(str(err.value).split("by ")[1].split(" ")[0])
-    assert 5e-4 < worst < 2e-3  # the shift was measured, and it is what was refused
-    assert not out.exists() and not list(tmp_path.glob(".bundle*"))  # nothing left behind
-
-
 def test_lr_steps_down_at_90_and_98_percent_and_templates_keep_their_scale(tiny_speaker,
                                                                             tmp_path):
     from gesturegen.train.loop import train
@@ -142,3 +119,39 @@ def test_int8_leaves_the_first_conv_in_float(tmp_path):
     convs = [n for n in graph.node if n.op_type == "Conv"]
     quantized = [made_by.get(n.input[1]) == "DequantizeLinear" for n in convs]
     assert not quantized[0] and all(quantized[1:]), quantized
+
+
+def test_each_epoch_is_a_new_shuffle_of_distinct_clips():
+    from gesturegen.train.loop import _Order
+
+    order = _Order(n=12, batch=4, seed=0, rank=0, world=1)
+    assert order.per_epoch == 3
+    epochs = [torch.cat([order.batch_at(e * 3 + k) for k in range(3)]).tolist() for e in range(4)]
+    assert all(sorted(e) == list(range(12)) for e in epochs)  # each clip once an epoch
+    assert len({tuple(e) for e in epochs}) == 4  # and a new order every epoch
+    again = _Order(n=12, batch=4, seed=0, rank=0, world=1)
+    assert again.batch_at(7).tolist() == order.batch_at(7).tolist()  # a function of the step
+
+
+def test_export_refuses_a_graph_off_by_1e_3(tmp_path, monkeypatch):
+    from gesturegen.config import ModelConfig
+
+    torch.manual_seed(0)
+    gen = build_generator("tiny", template_dim=DIM).eval()
+    real_export = export.export_generator
+
+    def export_shifted(generator, path):  # the graph written is the model + 1e-3 everywhere
+        shifted = copy.deepcopy(generator)
+        with torch.no_grad():
+            shifted.decoder[-1].bias.add_(1e-3)  # the 1x1 head to the 242 pose channels
+        real_export(shifted, path)
+
+    monkeypatch.setattr(export, "export_generator", export_shifted)
+    cfg = ModelConfig(name="shifted", mean=[0.0] * 242, std=[1.0] * 242, template_kind="bp",
+                      template_dim=DIM, preset="tiny")
+    out = tmp_path / "bundle"
+    with pytest.raises(RuntimeError, match="parity check failed") as err:
+        export.write_bundle(out, gen, cfg, templates=np.zeros((2, DIM)))
+    worst = float(str(err.value).split("by ")[1].split(" ")[0])
+    assert 5e-4 < worst < 2e-3  # the shift was measured, and it is what was refused
+    assert not out.exists() and not list(tmp_path.glob(".bundle*"))  # nothing left behind
