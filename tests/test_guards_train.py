@@ -3,6 +3,7 @@ data order, the LR schedule and template LR scale, bf16 rounding, which convs in
 and an export whose graph is off by 1e-3 is refused (last: the export is the slow part)."""
 
 import copy
+import re
 from pathlib import Path
 
 import numpy as np
@@ -152,6 +153,6 @@ def test_export_refuses_a_graph_off_by_1e_3(tmp_path, monkeypatch):
     out = tmp_path / "bundle"
     with pytest.raises(RuntimeError, match="parity check failed") as err:
         export.write_bundle(out, gen, cfg, templates=np.zeros((2, DIM)))
-    worst = float(str(err.value).split("by ")[1].split(" ")[0])
+    worst = float(re.search(r"by ([0-9.e+-]+)", str(err.value)).group(1))
     assert 5e-4 < worst < 2e-3  # the shift was measured, and it is what was refused
     assert not out.exists() and not list(tmp_path.glob(".bundle*"))  # nothing left behind
