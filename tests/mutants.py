@@ -11,7 +11,8 @@ the tree (src/, tests/, pyproject.toml) is copied to a temporary folder, the sli
 there (the old text must be on exactly one line; a slip whose line has changed is reported
 as stale, not as caught), the slip's tests run with that copy first on the path, and the
 slip counts as caught when pytest fails. The working tree is never modified. Exit status:
-0 when every applicable slip is caught, 1 when one survives or is stale.
+0 when every slip is caught, 1 when one survives, is stale or times out. --no-guards leaves
+out the tests/test_guards_*.py files only, not guard asserts added to other test files.
 
 Not a test module (pytest collects test_*.py only); it is how the guard tests were checked.
 """
@@ -190,7 +191,7 @@ def _edit(tree: Path, rel: str, old: str, new: str) -> str | None:
 
 def run_slip(slip: Slip, all_tests: bool = False, guards: bool = True,
              timeout: int = 600) -> tuple[str, str]:
-    """-> (verdict caught|survived|stale, detail) for one slip in a fresh copy of the tree."""
+    """-> (verdict caught|survived|stale|timeout, detail) for one slip in a fresh copy."""
     with tempfile.TemporaryDirectory(prefix="gesturegen-mutant-") as tmp:
         tree = Path(tmp)
         for item in COPY:
@@ -210,13 +211,13 @@ def run_slip(slip: Slip, all_tests: bool = False, guards: bool = True,
             tests = [t for t in tests if not Path(t).name.startswith(GUARDS)]
             tests += ["--ignore-glob", f"tests/{GUARDS}*"] if all_tests else []
         if not tests:
-            return "stale", "none of its tests exist"
+            return "stale", "no tests left to run"
         cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
         try:
             out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True,
                                  timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return "caught", f"timed out after {timeout} s"
+        except subprocess.TimeoutExpired:  # a hang, or a machine too busy: not a catch
+            return "timeout", f"pytest ran past {timeout} s"
         tail = (out.stdout.strip().splitlines() or [""])[-1]
         if out.returncode == 0:
             return "survived", tail
@@ -245,15 +246,14 @@ def main(argv=None) -> int:
         for s in slips:
             print(f"{s.group:5}  {s.name:40}  {', '.join(e[0] for e in s.edits)}")
         return 0
-    counts = {"caught": 0, "survived": 0, "stale": 0}
+    counts = {"caught": 0, "survived": 0, "stale": 0, "timeout": 0}
     for s in slips:
         t0 = time.monotonic()
         verdict, detail = run_slip(s, args.all_tests, guards=not args.no_guards)
         counts[verdict] += 1
         print(f"{verdict:8}  {s.name:40}  {time.monotonic() - t0:5.1f} s  {detail}", flush=True)
-    print(f"{counts['caught']} caught, {counts['survived']} survived, {counts['stale']} stale "
-          f"of {len(slips)}")
-    return 0 if counts["survived"] == counts["stale"] == 0 else 1
+    print(", ".join(f"{n} {k}" for k, n in counts.items()) + f" of {len(slips)}")
+    return 0 if counts["caught"] == len(slips) else 1
 
 
 if __name__ == "__main__":
