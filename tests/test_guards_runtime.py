@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gesturegen import skeleton, templates
+from gesturegen.config import file_sha256
 from gesturegen.runtime import load_model, plan_windows
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
@@ -31,6 +32,9 @@ def _bundle(tmp_path, window=None, rows=None):
         (folder / "model.json").write_text(json.dumps(cfg))
     if rows is not None:
         np.save(folder / "templates.npy", rows.astype(np.float32))
+        cfg = json.loads((folder / "model.json").read_text())
+        cfg.setdefault("files", {})["templates.npy"] = file_sha256(folder / "templates.npy")
+        (folder / "model.json").write_text(json.dumps(cfg))  # as export records it
     return load_model(folder)
 
 

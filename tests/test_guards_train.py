@@ -117,9 +117,18 @@ def test_int8_leaves_the_first_conv_in_float(tmp_path):
     quantize.quantize_generator(TINY / "generator.onnx", dst, "int8", cfg)
     graph = onnx.load(str(dst)).graph
     made_by = {out: n.op_type for n in graph.node for out in n.output}
+    # The policy of quantize.FP32_CONV2D: the leading Conv2d layers (the first sees the raw
+    # power mel) and the 1D UNet stay float, the audio encoder's other Conv2d go int8.
+    rank = {i.name: len(i.dims) for i in graph.initializer}
+    kernel = {out: rank.get(n.input[0]) for n in graph.node if n.op_type == "DequantizeLinear"
+              for out in n.output}
     convs = [n for n in graph.node if n.op_type == "Conv"]
     quantized = [made_by.get(n.input[1]) == "DequantizeLinear" for n in convs]
-    assert not quantized[0] and all(quantized[1:]), quantized
+    conv2d = [rank.get(n.input[1], kernel.get(n.input[1])) == 4 for n in convs]
+    q2d = [q for q, two_d in zip(quantized, conv2d) if two_d]
+    k = min(quantize.FP32_CONV2D, len(q2d) - 1)
+    assert not quantized[0] and not any(q2d[:k]) and all(q2d[k:]), quantized
+    assert not any(q for q, two_d in zip(quantized, conv2d) if not two_d), quantized
 
 
 def test_each_epoch_is_a_new_shuffle_of_distinct_clips():
