@@ -11,7 +11,6 @@ scale_factor) is brought there by subtracting the neck and rescaling by
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import math
@@ -25,6 +24,7 @@ import numpy as np
 from gesturegen import metrics as M
 from gesturegen import realism
 from gesturegen import skeleton as sk
+from gesturegen.config import file_sha256
 
 CLIP_FRAMES = 64  # frames per SDT clip and per template-encoder input
 DEFAULT_MAX_CLIPS = 60  # clips evaluated by default: enough for a 32-d FTD, under a minute
@@ -37,14 +37,6 @@ COLUMNS = [  # (key, table header, format) in the order the table prints them
     ("bc", "BC", "{:.3f}"), ("l1_div", "L1div", "{:.1f}"),
     ("sample_diversity", "SampleDiv", "{:.1f}"), ("jitter", "Jitter", "{:.2f}"),
 ]
-
-
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def resolve_bundle(spec, workdir=None) -> Path:

@@ -19,11 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from gesturegen import realism
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
 from gesturegen.data import speakers as sp
 from gesturegen.data.babble import babble
 from gesturegen.data.features import analyse
 from gesturegen.data.synthetic import sample_style, simulate_clip
+from gesturegen.skeleton import frames_major
 from gesturegen.writers import atomic_path
 
 FIT_CLIPS = 36
@@ -107,18 +109,9 @@ def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
 
 def _motion(poses: np.ndarray) -> tuple[float, float, float, float]:
     """Mean wrist speed (% SW / frame), stroke fraction, hand shape variation (%) and the
-    coefficient of variation of the upper arms' 2D length (%)."""
-    kp = poses.transpose(0, 1, 3, 2)[..., :2]  # N, F, 137, 2
-    sw = np.linalg.norm(kp[:, :, 2] - kp[:, :, 5], axis=-1).mean(1)[:, None, None]
-    v = np.linalg.norm(np.diff(kp[:, :, [4, 7]], axis=1), axis=-1) / sw * 100
-    shape = []
-    for h0 in (95, 116):
-        rel = kp[:, :, h0 + 1:h0 + 21] - kp[:, :, h0:h0 + 1]
-        dev = np.linalg.norm(rel - rel.mean(1, keepdims=True), axis=-1).mean((1, 2))
-        shape.append(dev / np.linalg.norm(rel, axis=-1).mean((1, 2)) * 100)
-    upper = [np.linalg.norm(kp[:, :, a] - kp[:, :, b], axis=-1) for a, b in ((2, 3), (5, 6))]
-    cv = np.mean([(u.std(1) / u.mean(1)).mean() * 100 for u in upper])
-    return float(v.mean()), float((v.max(-1) > 5).mean()), float(np.mean(shape)), float(cv)
+    upper arms' 2D length CV (%), each gesturegen.realism's measure averaged over clips."""
+    m = realism.summarize(realism.measures(frames_major(p)) for p in poses)
+    return m["speed_mean"], m["stroke_fraction"], m["hand_shape"], m["bone_cv_upper"]
 
 
 def _jacobian(x, r, base, bank, real) -> np.ndarray:

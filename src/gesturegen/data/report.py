@@ -9,6 +9,7 @@ from pathlib import Path
 from gesturegen import realism
 from gesturegen.data import speakers
 from gesturegen.data.sdt import load_split
+from gesturegen.data.stats import compute_stats
 from gesturegen.skeleton import frames_major
 
 REPORT_CLIPS = 300  # clips measured: the size issue-level figures are quoted at
@@ -39,8 +40,6 @@ def dataset_report(speaker_dir, split: str = "train", max_clips: int = REPORT_CL
 
 def stats_with_report(speaker_dir) -> dict:
     """stats.json's content: the speaker statistics plus this report under "report"."""
-    from gesturegen.data.stats import compute_stats
-
     return dict(compute_stats(speaker_dir), report=dataset_report(speaker_dir))
 
 

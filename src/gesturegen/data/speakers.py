@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gesturegen.data.stats import pose_stats
 from gesturegen.skeleton import NUM_LANDMARKS, to_global
 
 HERE = Path(__file__).parent
@@ -108,15 +109,12 @@ def get_preset(preset) -> dict:
 
 
 def pose_moments(poses: np.ndarray) -> dict:
-    """Neck-relative mean and std (121, 2) px over clips (N, F, 3, 137) and the shoulder
-    width, pooled over every frame as the real statistics are."""
-    from gesturegen.skeleton import KEEP_121
-
-    xy = np.asarray(poses, np.float64)[:, :, :2].transpose(0, 1, 3, 2).reshape(-1, 137, 2)
-    rel = xy[:, KEEP_121] - xy[:, 1:2]
-    mean = rel.mean(0)
-    width = float(np.linalg.norm(mean[1] - mean[4]))
-    return {"mean": mean, "std": rel.std(0), "shoulder_width": width}
+    """Neck-relative mean and std (121, 2) px over clips (N, F, 3, 137) and the mean shoulder
+    width, pooled over every frame as the real statistics are (data.stats computes them)."""
+    stats = pose_stats(poses)
+    rel = {k: np.asarray(stats["relative"][k]).reshape(2, NUM_LANDMARKS).T
+           for k in ("mean", "std")}
+    return dict(rel, shoulder_width=stats["shoulder_width"])
 
 
 def calibration(poses: np.ndarray, name: str) -> dict:
