@@ -111,3 +111,17 @@ def test_global_pose_norm_and_bf16_options(tiny_speaker, tmp_path):
     assert cfg["hierarchical"] is False and cfg["norm"] == "BN"
     assert cfg["options"]["precision"] == "bf16"
     assert any(isinstance(m, torch.nn.BatchNorm1d) for m in model.modules())
+
+
+def test_resume_without_steps_keeps_the_last_budget(tiny_speaker, tmp_path):
+    # a resume that extends the run to 6 steps makes 6 the run's total: resuming it again
+    # without --steps must neither stop short nor print "step 6/4"
+    run = tmp_path / "r"
+    train(opts(tiny_speaker, run, recipe="regression", steps=4))
+    train(TrainOptions(resume=str(run), steps=6, quiet=True, stop_after=5))
+    assert _weights(run)["step"] == 5
+    summary = train(TrainOptions(resume=str(run), quiet=True))
+    assert (summary["step"], summary["total"]) == (6, 6)
+    r = cli("train", "--resume", run)
+    assert r.exit_code == 0, r.output
+    assert "step 6/6" in r.output

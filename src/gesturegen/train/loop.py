@@ -209,6 +209,8 @@ class _Trainer:
         if o.resume:
             self.step = _restore(runs.last_checkpoint(o.resume), self.net, self.optimizers,
                                  self.noise, self.gan)
+            if dist.main:  # a later resume without --steps goes on to this total
+                runs.record_budget(o.out, o.steps, o.epochs)
         elif dist.main:
             config = run_config(o, stats, self.train_set, self.val_set, model,
                                 num_parameters(model), vae_cfg)

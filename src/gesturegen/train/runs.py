@@ -52,6 +52,15 @@ def write_json(path, obj) -> None:
             f.write("\n")
 
 
+def record_budget(run_dir, steps, epochs) -> None:
+    """Store a resume's new --steps/--epochs in config.json: the run's total from then on."""
+    config = read_config(run_dir)
+    options = config["options"]
+    if (options.get("steps"), options.get("epochs")) != (steps, epochs):
+        options["steps"], options["epochs"] = steps, epochs
+        write_json(config_path(run_dir), config)
+
+
 def build_model(config: dict):
     """The module a run trains (generator or VAE), freshly initialised from its config."""
     m = config["model"]
