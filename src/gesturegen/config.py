@@ -22,6 +22,9 @@ ENCODER_FILE = "template_encoder.onnx"
 DECODER_FILE = "template_decoder.onnx"
 TEMPLATES_FILE = "templates.npy"
 FLOW_FEATURES_FILE = "flow_features.onnx"  # a flow bundle's audio features graph
+# A pose encoder for FTD only (the paper's FGD encoder an SDT-BP checkpoint carries): it
+# maps into no template space, so the runtime never uses it for --template-from.
+FTD_ENCODER_FILE = "ftd_encoder.onnx"
 
 TEMPLATE_KINDS = ("bp", "vae", "none")
 MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
@@ -29,7 +32,7 @@ QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
 CLIP_FRAMES = 64  # training clip length, frames (4.27 s at 15 fps)
 BUNDLE_FILES = (GENERATOR_FILE, ENCODER_FILE, DECODER_FILE, TEMPLATES_FILE,
-                FLOW_FEATURES_FILE)  # the hashed ones
+                FLOW_FEATURES_FILE, FTD_ENCODER_FILE)  # the hashed ones
 # Bounds on what a bundle may ask of the runtime; far beyond any real model, well below
 # what would exhaust memory or overflow float32.
 MAX_FPS = 60  # frames/s

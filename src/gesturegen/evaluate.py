@@ -24,7 +24,7 @@ import numpy as np
 from gesturegen import metrics as M
 from gesturegen import realism
 from gesturegen import skeleton as sk
-from gesturegen.config import file_sha256
+from gesturegen.config import ENCODER_FILE, FTD_ENCODER_FILE, file_sha256
 
 CLIP_FRAMES = 64  # frames per SDT clip and per template-encoder input
 DEFAULT_MAX_CLIPS = 60  # clips evaluated by default: enough for a 32-d FTD, under a minute
@@ -69,29 +69,41 @@ def _export_run(run_dir: Path, workdir) -> Path:
     return out
 
 
+def ftd_encoder_file(bundle: Path) -> Path | None:
+    """The bundle's FTD feature extractor: its template encoder, else an FTD-only encoder
+    (ftd_encoder.onnx, the FGD encoder an imported SDT-BP checkpoint carries); or None."""
+    for name in (ENCODER_FILE, FTD_ENCODER_FILE):
+        if (bundle / name).is_file():
+            return bundle / name
+    return None
+
+
 @dataclass
 class Extractor:
-    """A template VAE encoder (template_encoder.onnx) used as FTD's feature extractor."""
+    """A pose-sequence encoder (template_encoder.onnx or ftd_encoder.onnx) used as FTD's
+    feature extractor."""
 
     bundle: Path
     config: object
     session: object
     batch_ok: bool = True
+    file: str = ENCODER_FILE
 
     @classmethod
     def load(cls, bundle: Path) -> "Extractor":
         from gesturegen.config import ModelConfig
 
-        onnx = bundle / "template_encoder.onnx"
-        if not onnx.is_file():
-            raise ValueError(f"{bundle}: no template_encoder.onnx, so no FTD extractor; "
-                             f"pass --vae with a template-VAE model")
-        return cls(bundle, ModelConfig.load(bundle / "model.json"), _session(onnx))
+        onnx = ftd_encoder_file(bundle)
+        if onnx is None:
+            raise ValueError(f"{bundle}: no {ENCODER_FILE} (nor {FTD_ENCODER_FILE}), so no FTD "
+                             f"extractor; pass --vae with a template-VAE model")
+        return cls(bundle, ModelConfig.load(bundle / "model.json"), _session(onnx),
+                   file=onnx.name)
 
     @property
     def info(self) -> dict:
-        onnx = self.bundle / "template_encoder.onnx"
-        return {"name": self.config.name, "path": str(self.bundle), "sha256": file_sha256(onnx)}
+        return {"name": self.config.name, "path": str(self.bundle), "file": self.file,
+                "sha256": file_sha256(self.bundle / self.file)}
 
     def encode(self, rel_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 64, 121, 2) comparison-space clips -> (mu, logvar) (N, D) each.
@@ -331,7 +343,7 @@ def _pick_extractor(bundles, vae, work) -> Extractor | None:
     if vae is not None:
         return Extractor.load(resolve_bundle(vae, work))
     for b in bundles:
-        if (b / "template_encoder.onnx").is_file():
+        if ftd_encoder_file(b) is not None:
             return Extractor.load(b)
     return None
 
@@ -360,8 +372,8 @@ def format_table(result: dict) -> str:
     chance = result["ground_truth"].get("bc_mismatched_audio")
     if chance is not None:
         out.append(f"BC chance level (ground truth against another clip's audio): {chance:.3f}")
-    out.append(f"FTD extractor: {ex['name']} (template_encoder.onnx sha256 {ex['sha256'][:12]})"
-               if ex else "FTD extractor: none (no template encoder; pass --vae)")
+    out.append(f"FTD extractor: {ex['name']} ({ex.get('file', ENCODER_FILE)} sha256 "
+               f"{ex['sha256'][:12]})" if ex else "FTD extractor: none (no template encoder; pass --vae)")
     if "motion" in truth:
         out += ["", "motion (gesturegen.realism, mean over the clips; Oliver: the paper's "
                     "released model)", motion_table(result)]

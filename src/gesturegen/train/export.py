@@ -22,8 +22,9 @@ import torch
 from torch import nn
 
 from gesturegen import audio
-from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
-                               TEMPLATES_FILE, ModelConfig, bundle_hashes, model_card)
+from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, FTD_ENCODER_FILE,
+                               GENERATOR_FILE, TEMPLATES_FILE, ModelConfig, bundle_hashes,
+                               model_card)
 from gesturegen.runtime import _file_sha256, session_options
 from gesturegen.sessions import write_optimized
 
@@ -160,12 +161,13 @@ def export_generator(generator: nn.Module, path) -> None:
                      ["mel", "num_frames"], ["poses"], {"mel": {2: time_dim}, "num_frames": None})
 
 
-def export_vae(vae: nn.Module, folder, decoder: bool = True) -> None:
+def export_vae(vae: nn.Module, folder, decoder: bool = True,
+               encoder_file: str = ENCODER_FILE) -> None:
     """template_encoder.onnx (poses -> mu, logvar) and template_decoder.onnx (code -> poses)."""
     vae = vae.eval()
     batch = torch.export.Dim("B", min=1, max=4096)
     poses = torch.zeros(2, EXPORT_FRAMES, 2, 121)
-    _onnx_export(EncoderGraph(vae), (poses,), Path(folder) / ENCODER_FILE, ["poses"],
+    _onnx_export(EncoderGraph(vae), (poses,), Path(folder) / encoder_file, ["poses"],
                  ["mu", "logvar"], {"poses": {0: batch}})
     if not decoder:
         return
@@ -219,14 +221,14 @@ def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> d
     return out
 
 
-def vae_parity(vae: nn.Module, folder, seed=0) -> float:
+def vae_parity(vae: nn.Module, folder, seed=0, encoder_file: str = ENCODER_FILE) -> float:
     """Max abs difference of encoder mu (and decoder poses when exported), ORT vs torch."""
     rng = np.random.default_rng(seed)
     poses = rng.standard_normal((3, EXPORT_FRAMES, 2, 121)).astype(np.float32)
-    mu = session(Path(folder) / ENCODER_FILE).run(["mu"], {"poses": poses})[0]
+    mu = session(Path(folder) / encoder_file).run(["mu"], {"poses": poses})[0]
     with torch.no_grad():
         worst = float(np.abs(mu - vae.encoder(torch.from_numpy(poses))[0].numpy()).max())
-        if (Path(folder) / DECODER_FILE).is_file():
+        if encoder_file == ENCODER_FILE and (Path(folder) / DECODER_FILE).is_file():
             code = rng.standard_normal((3, vae.code_dim)).astype(np.float32)
             got = session(Path(folder) / DECODER_FILE).run(["poses"], {"code": code})[0]
             ref = vae.decoder(torch.from_numpy(code)).numpy()
@@ -249,10 +251,12 @@ def _replace_dir(tmp: Path, out: Path) -> None:
 
 def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, templates=None,
                  quantize: str = "none", force: bool = False, check: bool = True,
-                 vae_decoder: bool = True, graphs=None) -> dict:
+                 vae_decoder: bool = True, graphs=None, ftd_encoder=None) -> dict:
     """Export everything into a temp folder beside `out_dir`, check it, then rename it in.
 
     `graphs(folder, model, cfg, check) -> report` replaces the one-pass generator graph.
+    `ftd_encoder` (a TemplateVAE, encoder only) becomes ftd_encoder.onnx: FTD's feature
+    extractor, never a template encoder.
 
     Returns the export report (parity figures, quantization error) also stored in model.json.
     """
@@ -264,7 +268,7 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     tmp.mkdir()
     try:
         report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check,
-                              vae_decoder, graphs)
+                              vae_decoder, graphs, ftd_encoder)
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -291,7 +295,7 @@ def _generator_graph(tmp: Path, generator, check: bool) -> dict:
 
 
 def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, check,
-                 vae_decoder=True, graphs=None) -> dict:
+                 vae_decoder=True, graphs=None, ftd_encoder=None) -> dict:
     generator = generator.eval()
     if graphs is not None:  # a model that writes its own graphs (a flow: step + features)
         report = graphs(tmp, generator, cfg, check)
@@ -305,6 +309,8 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
             if worst > PARITY_TOL:
                 raise RuntimeError(f"template VAE export parity check failed: onnxruntime "
                                    f"differs from torch by {worst:.2e} > {PARITY_TOL:g}")
+    if ftd_encoder is not None:
+        report["ftd_encoder"] = _ftd_encoder(tmp, ftd_encoder, check)
     if templates is not None:
         rows = np.asarray(templates, dtype=np.float32)
         if rows.ndim != 2:
@@ -326,6 +332,21 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
     sizes = {p.name: p.stat().st_size for p in tmp.iterdir()}
     (tmp / "README.md").write_text(model_card(cfg, sizes))
     return report
+
+
+def _ftd_encoder(tmp: Path, encoder, check: bool) -> dict:
+    """ftd_encoder.onnx (FTD's feature extractor) and its record for model.json."""
+    log.info("exporting the FTD pose encoder")
+    export_vae(encoder, tmp, decoder=False, encoder_file=FTD_ENCODER_FILE)
+    record = {"file": FTD_ENCODER_FILE, "code_dim": int(encoder.code_dim),
+              "use": "FTD feature extractor only (not a template encoder)"}
+    if check:
+        record["parity_max_abs_diff"] = worst = vae_parity(encoder, tmp,
+                                                           encoder_file=FTD_ENCODER_FILE)
+        if worst > PARITY_TOL:
+            raise RuntimeError(f"FTD encoder export parity check failed: onnxruntime differs "
+                               f"from torch by {worst:.2e} > {PARITY_TOL:g}")
+    return record
 
 
 def write_optimized_generator(gen_path: Path) -> Path:

@@ -247,6 +247,20 @@ def vae_from_state(state: dict, path, dim: int) -> tuple:
     return vae.eval(), None if mu is None else mu.float().numpy(), has_decoder
 
 
+def ftd_encoder_from_state(state: dict, path):
+    """The FGD pose encoder a voice2pose checkpoint carries (module.pose_encoder.*), as an
+    encoder-only TemplateVAE of its own code size; None when the checkpoint has none."""
+    enc = _strip(state, ENCODER_PREFIXES)
+    last = sorted((k for k in enc if k.startswith("blocks.") and k.endswith(".conv.weight")),
+                  key=lambda k: int(k.split(".")[1]))
+    if ENCODER_FIRST_CONV not in enc or not last:
+        return None
+    dim = int(enc[last[-1]].shape[0]) // 2  # mu and logvar interleave in the last conv
+    vae, _, _ = vae_from_state({f"module.pose_encoder.{k}": v for k, v in enc.items()}, path,
+                               dim)
+    return vae
+
+
 def _templates_and_vae(state, ckpt, vae_ckpt, gen, templates) -> tuple:
     """(templates, template VAE or None, has_decoder), refusing checkpoint mixes that would
     label a bundle with the wrong template space."""
@@ -262,7 +276,8 @@ def _templates_and_vae(state, ckpt, vae_ckpt, gen, templates) -> tuple:
                              f"were learned by back-propagation); a --vae encoder would map "
                              f"examples into another space, so leave --vae out")
         # The carried pose encoder is the FGD feature extractor, not an encoder into these
-        # templates: shipping it would make --template-from quietly wrong.
+        # templates: it travels as ftd_encoder.onnx, never as the template encoder (that
+        # would make --template-from quietly wrong).
         return templates, None, False
     if vae_ckpt is None:
         raise ValueError(f"{ckpt}: an SDT-VAE checkpoint (template-conditioned, no learned "
@@ -311,5 +326,7 @@ def import_sdt(ckpt, speaker: str, stats, out_dir, vae_ckpt=None, hierarchical=N
                   "speaker": speaker,
                   "pose_form": f"{'hierarchical' if hierarchical else 'global'} "
                                f"({form_source})"})
+    # A VAE bundle's template encoder gives FTD; any other keeps the carried FGD encoder.
+    ftd = ftd_encoder_from_state(state, ckpt) if kind != "vae" else None
     return write_bundle(out_dir, gen, cfg, vae=vae, templates=templates, quantize=quantize,
-                        force=force, vae_decoder=has_decoder)
+                        force=force, vae_decoder=has_decoder, ftd_encoder=ftd)
