@@ -111,7 +111,9 @@ def _check_target(src: str, target, num_samples: int) -> list:
 @click.option("--template-mix", metavar="K:W,K:W",
               help="Weighted mix of learned templates (weights are normalised to sum 1).")
 @click.option("--template-from", type=click.Path(path_type=Path), metavar="KEYPOINTS",
-              help="Gesture like this keypoint clip (>= 64 frames; needs a VAE model).")
+              help="Gesture like this keypoint clip (>= 64 frames; needs a VAE model). "
+                   "The clip is taken relative to its neck and rescaled to the model's "
+                   "shoulder width, so its canvas size does not matter (no --canvas).")
 @click.option("--num-samples", type=click.IntRange(min=1), default=1, show_default=True,
               help="Write N variants <stem>_<k>.<ext>, k = 0..N-1 (seeds seed..seed+N-1).")
 @click.option("--size", callback=parse_size, metavar="WxH",
