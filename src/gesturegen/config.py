@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -12,6 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen import audio
+from gesturegen.files import atomic_path
+from gesturegen.files import sha256 as file_sha256  # re-exported: the tests' name
 
 FORMAT = "gesturegen-model"
 FORMAT_VERSION = 1  # bump on any change the runtime of an older version could misread
@@ -260,8 +261,6 @@ class ModelConfig:
 
     def save(self, path) -> None:
         """Write model.json atomically."""
-        from gesturegen.writers import atomic_path
-
         with atomic_path(path) as tmp:
             Path(tmp).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
 
@@ -301,13 +300,6 @@ def _check_range(name: str, value, low, high, low_open=False, high_open=False) -
                          f"the runtime supports")
 
 
-def file_sha256(path) -> str:
-    """sha256 hex digest of a file, read in 1 MB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def bundle_hashes(folder) -> dict:

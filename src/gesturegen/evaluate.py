@@ -25,6 +25,7 @@ from gesturegen import metrics as M
 from gesturegen import realism
 from gesturegen import skeleton as sk
 from gesturegen.config import ENCODER_FILE, FTD_ENCODER_FILE, file_sha256
+from gesturegen.files import atomic_path
 
 CLIP_FRAMES = 64  # frames per SDT clip and per template-encoder input
 DEFAULT_MAX_CLIPS = 60  # clips evaluated by default: enough for a 32-d FTD, under a minute
@@ -405,8 +406,6 @@ def _plain(obj):
 
 def write_results(result: dict, json_path) -> tuple[Path, Path]:
     """results.json (everything) and results.csv beside it (one line per row)."""
-    from gesturegen.writers import atomic_path
-
     json_path = Path(json_path)
     csv_path = json_path.with_suffix(".csv")
     with atomic_path(json_path) as tmp:

@@ -8,6 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from gesturegen.files import atomic_path
+
 PANEL = (620, 560)  # (width, height) px of one scatter panel
 MARGIN = 60  # px around a panel's plot area (room for the axis labels)
 POINT_RADIUS = 3  # px
@@ -74,8 +76,6 @@ def _panel(groups, title: str, axis_names) -> np.ndarray:
 
 
 def _write_png(path, img: np.ndarray) -> Path:
-    from gesturegen.writers import atomic_path
-
     path = Path(path)
     ok, data = cv2.imencode(".png", img)
     if not ok:

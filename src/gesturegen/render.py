@@ -15,6 +15,7 @@ from gesturegen import skeleton
 from gesturegen.audio import SAMPLE_RATE, ffmpeg_exe, load_audio  # 16 kHz: waves given as arrays
 from gesturegen.encode import STDERR_TAIL, Drawer, encode
 from gesturegen.encode import tail as _tail
+from gesturegen.files import atomic_path
 
 DEFAULT_SIZE = (1280, 720)  # px (width, height), the canvas keypoints are made for
 # Canvases a guess picks from, smallest first: the usual video frame sizes (16:9).
@@ -191,11 +192,6 @@ def _write_soundtrack(wav: str, audio, num_samples: int) -> None:
             f.write(np.pad(block, (0, min(AUDIO_BLOCK, num_samples - start) - len(block))))
 
 
-def _atomic(path):
-    from gesturegen.writers import atomic_path
-    return atomic_path(path)
-
-
 def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
     w, h = size
     cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
@@ -232,7 +228,7 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
             _write_soundtrack(wav, audio, round(len(kp) / fps * SAMPLE_RATE))
         back = _Background(background, size, fps)
         try:
-            with _atomic(out_path) as tmp_out:
+            with atomic_path(out_path) as tmp_out:
                 _encode(kp, str(tmp_out), size, fps, wav, back, progress)
         finally:
             back.close()
@@ -280,7 +276,7 @@ def contact_sheet(keypoints, out_png, every: int = 8, columns: int | None = None
         p[:, 1] = (p[:, 1] - y0) * scale
         painter.draw(tile, p)
     out_png = Path(out_png)
-    with _atomic(out_png) as tmp:
+    with atomic_path(out_png) as tmp:
         ok, data = cv2.imencode(".png", sheet)
         if not ok:
             raise RuntimeError(f"OpenCV could not encode the contact sheet for {out_png}")

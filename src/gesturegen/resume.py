@@ -8,7 +8,8 @@ import shutil
 import zipfile
 from pathlib import Path
 
-from gesturegen.writers import JSON_FORMAT, TEMP_NAME, looks_like_openpose_folder
+from gesturegen.files import TEMP_NAME
+from gesturegen.writers import JSON_FORMAT, looks_like_openpose_folder
 
 __all__ = ["remove_stale_temporaries", "output_state"]
 

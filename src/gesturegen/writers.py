@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import re
 import shutil
-import uuid
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from gesturegen.files import atomic_path, replace_dir, temp_name
 
 NUM_KEYPOINTS = 137  # BODY_25 + face 70 + left hand 21 + right hand 21
 DEFAULT_FPS = 15.0  # frames/s assumed where a file does not say (OpenPose folders)
@@ -42,36 +42,6 @@ __all__ = [
 ]
 
 
-TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # _temp_name's
-
-
-def _temp_name(path: Path, tag: str) -> Path:
-    # Hidden sibling that keeps the extension, so ffmpeg/numpy/etc. sniff the right format.
-    return path.with_name(f".{path.stem}.{tag}-{uuid.uuid4().hex[:8]}{path.suffix}")
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temp file path (str) beside `path`; os.replace it onto `path` on success.
-
-    On any exception (KeyboardInterrupt included) the temp file is removed and `path` is left
-    as it was. Missing parent folders are created.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_name(path, "tmp")
-    try:
-        yield str(tmp)
-        os.replace(tmp, path)
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
-            raise OSError(e.errno, f"{path}: cannot write it, the disk is full; free some "
-                                   f"space or write elsewhere") from e
-        raise
-
-
 def looks_like_openpose_folder(path: Path) -> bool:
     return all(p.is_file() and p.name.endswith("_keypoints.json") for p in path.iterdir())
 
@@ -90,17 +60,11 @@ def atomic_dir(path):
         raise ValueError(f"{path}: folder holds files other than *_keypoints.json; "
                          "choose an empty or new folder")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_name(path, "tmp")
+    tmp = temp_name(path, "tmp")
     tmp.mkdir()
     try:
         yield str(tmp)
-        if path.is_dir():
-            old = _temp_name(path, "old")
-            os.replace(path, old)  # two renames; the window without `path` is microseconds
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
+        replace_dir(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
 import click
+
+from gesturegen.files import atomic_path
 
 RESULT_FORMAT = "gesturegen-realism"  # the "format" field of the --json file
 
@@ -18,7 +22,7 @@ RESULT_FORMAT = "gesturegen-realism"  # the "format" field of the --json file
               help="Also write the measures and the goals to this JSON file.")
 def analyze(keypoints, audio, json_out):
     """Motion-realism measures of KEYPOINTS (JSON, NPZ or OpenPose folder) and its goals."""
-    from gesturegen import realism
+    from gesturegen import realism  # lazily, as every command: --help stays fast
     from gesturegen.audio import load_audio
     from gesturegen.writers import read_keypoints
 
@@ -43,11 +47,6 @@ def analyze(keypoints, audio, json_out):
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    import json
-    import math
-
-    from gesturegen.writers import atomic_path
-
     def plain(obj):  # NaN is not JSON: an unmeasured value is null
         if isinstance(obj, dict):
             return {k: plain(v) for k, v in obj.items()}

@@ -14,6 +14,7 @@ from gesturegen.data import sdt
 from gesturegen.data.babble import babble
 from gesturegen.data.speakers import GENERIC, get_preset
 from gesturegen.data.synthetic import STYLE_COLUMNS, sample_style, simulate_clip
+from gesturegen.files import atomic_path
 
 CLIPS_PER_TASK = 8  # clips a worker makes per task; also clips per espeak voice session
 SPLIT_OF_DIGIT = ["train"] * 8 + ["dev", "test"]  # clip k goes to SPLIT_OF_DIGIT[k % 10]
@@ -199,7 +200,6 @@ def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool
     """Write processed_137.csv (+ styles.csv), dataset.json and stats.json; a summary."""
     from gesturegen.data.report import stats_with_report
     from gesturegen.data.stats import write_stats
-    from gesturegen.writers import atomic_path
 
     extra = [c for c in ("language", "voice", "augment") if rows and c in rows[0]]
     sdt.write_rows(speaker_dir, rows, sdt.CSV_COLUMNS + extra)

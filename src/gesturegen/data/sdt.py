@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.files import atomic_path
 from gesturegen.skeleton import KEEP_122, NUM_KEYPOINTS
 
 CSV_NAME = "processed_137.csv"
@@ -48,8 +49,6 @@ def read_rows(speaker_dir) -> list[dict]:
 
 def write_rows(speaker_dir, rows: list[dict], columns=CSV_COLUMNS, name: str = CSV_NAME) -> str:
     """Write rows (dicts) as a CSV beside the clips, atomically; returns the path."""
-    from gesturegen.writers import atomic_path
-
     path = Path(speaker_dir) / name
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n",
@@ -67,8 +66,6 @@ def write_clip(path, pose: np.ndarray, audio: np.ndarray) -> None:
     Uncompressed zip with fixed member names and numpy's fixed zip timestamps: the same arrays
     always give the same bytes.
     """
-    from gesturegen.writers import atomic_path
-
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, pose=np.asarray(pose, np.float32), audio=np.asarray(audio, np.float32))
 

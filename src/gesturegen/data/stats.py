@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gesturegen.files import atomic_path
 from gesturegen.skeleton import NUM_LANDMARKS, to_hierarchical, to_relative
 
 STATS_NAME = "stats.json"
@@ -83,8 +84,6 @@ def compute_stats(speaker_dir, split: str = "train") -> dict:
 
 def write_stats(speaker_dir, stats: dict | None = None) -> str:
     """Compute (unless given) and save `<speaker_dir>/stats.json` atomically; returns its path."""
-    from gesturegen.writers import atomic_path
-
     stats = compute_stats(speaker_dir) if stats is None else stats
     path = Path(speaker_dir) / STATS_NAME
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:

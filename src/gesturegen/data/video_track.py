@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen.data.video_pose import holistic_to_openpose, smooth_track
+from gesturegen.files import atomic_path
 
 MEDIAPIPE_VERSION = "0.10.21"  # the last release with mp.solutions and its models in the wheel
 LEAN_INSTALL = ("pip install 'numpy<2' absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' "
@@ -141,8 +142,6 @@ def _load_partial(partial: Path, ident: dict):
 
 
 def _save_partial(partial: Path, ident: dict, raw, next_source: int, canvas) -> None:
-    from gesturegen.writers import atomic_path
-
     with atomic_path(partial) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, identity=np.array(json.dumps(ident)), raw=np.asarray(raw, np.float32),
                  next_source=np.int64(next_source), canvas=np.asarray(canvas, np.int64))

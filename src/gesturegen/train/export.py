@@ -13,7 +13,6 @@ import io
 import logging
 import os
 import shutil
-import uuid
 import warnings
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from gesturegen import audio
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, FTD_ENCODER_FILE,
                                GENERATOR_FILE, TEMPLATES_FILE, ModelConfig, bundle_hashes,
                                model_card)
+from gesturegen.files import replace_dir, temp_name
 from gesturegen.runtime import _file_sha256, session_options
 from gesturegen.sessions import write_optimized
 
@@ -238,15 +238,9 @@ def vae_parity(vae: nn.Module, folder, seed=0, encoder_file: str = ENCODER_FILE)
 
 def _replace_dir(tmp: Path, out: Path) -> None:
     """Swap the finished temp folder in for `out` (an earlier bundle is replaced)."""
-    if out.exists():
-        if not (out / CONFIG_FILE).is_file() and any(out.iterdir()):
-            raise ValueError(f"{out}: exists and is not a model bundle; choose a new folder")
-        old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
+    if out.exists() and not (out / CONFIG_FILE).is_file() and any(out.iterdir()):
+        raise ValueError(f"{out}: exists and is not a model bundle; choose a new folder")
+    replace_dir(tmp, out)
 
 
 def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, templates=None,
@@ -264,7 +258,7 @@ def write_bundle(out_dir, generator: nn.Module, cfg: ModelConfig, vae=None, temp
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a folder; a model bundle is a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp = temp_name(out, "tmp")
     tmp.mkdir()
     try:
         report = _fill_bundle(tmp, generator, cfg, vae, templates, quantize, force, check,
