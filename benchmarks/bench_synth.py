@@ -107,7 +107,8 @@ def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
     import torch
 
     from gesturegen import audio
-    from gesturegen.runtime import Model, model_space_to_keypoints
+    from gesturegen.runtime import Model
+    from gesturegen.skeleton import model_space_to_keypoints
 
     frames = audio.num_frames(len(wave))
     fp32, int8 = Model(bundles["none"]), Model(bundles["int8"])
@@ -144,7 +145,8 @@ def cold_all(cmds: dict, repeat: int) -> dict:
 HOUR_SCRIPT = """
 import resource, sys
 import gesturegen
-from gesturegen.runtime import load_model, read_wave
+from gesturegen.audio import read_wave
+from gesturegen.runtime import load_model
 wave, _ = read_wave(sys.argv[2])
 kp, meta = load_model(sys.argv[1]).synthesize(wave, seed=0)
 gesturegen.save(sys.argv[3], kp, meta, audio=wave)
@@ -222,7 +224,7 @@ def main(argv=None) -> None:
     import soundfile as sf
     import torch
 
-    from gesturegen.runtime import read_wave
+    from gesturegen.audio import read_wave
 
     bundles = make_bundles(a.work, a.speech)
     speech, _ = read_wave(SPEECH)

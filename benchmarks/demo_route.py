@@ -25,7 +25,7 @@ import torch
 
 from gesturegen import audio, skeleton
 from gesturegen.config import ModelConfig
-from gesturegen.runtime import model_space_to_keypoints
+from gesturegen.skeleton import model_space_to_keypoints
 from gesturegen.train import build_generator
 
 FPS = 15

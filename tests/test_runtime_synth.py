@@ -14,7 +14,8 @@ from click.testing import CliRunner
 
 from gesturegen import skeleton
 from gesturegen.cli import main
-from gesturegen.runtime import keypoints_to_model_space, load_model, model_space_to_keypoints
+from gesturegen.runtime import load_model
+from gesturegen.skeleton import keypoints_to_model_space, model_space_to_keypoints
 from gesturegen.templates import TemplateError, sample
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"

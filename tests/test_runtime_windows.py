@@ -100,18 +100,19 @@ def test_audio_shorter_than_a_window_is_one_pass(tmp_path):
 def test_long_files_stream_like_a_plain_load(tmp_path, monkeypatch):
     import soundfile as sf
 
+    from gesturegen import audio
     from gesturegen.audio import load_audio
 
     rng = np.random.default_rng(2)
     stereo = (rng.standard_normal((44100 * 7 + 123, 2)) * 0.1).astype(np.float32)
     path = tmp_path / "long.wav"
     sf.write(path, stereo, 44100)
-    monkeypatch.setattr(runtime, "BLOCK_SECONDS", 2)  # several blocks in a 7 s file
-    streamed = runtime._read_streaming(str(path))
+    monkeypatch.setattr(audio, "BLOCK_SECONDS", 2)  # several blocks in a 7 s file
+    streamed = audio._read_streaming(str(path))
     plain = load_audio(path)
     assert abs(len(streamed) - len(plain)) <= 1
     n = min(len(streamed), len(plain))
     assert np.abs(streamed[:n] - plain[:n]).max() < 1e-3
-    monkeypatch.setattr(runtime, "STREAM_SECONDS", 5)  # this file now counts as long
+    monkeypatch.setattr(audio, "STREAM_SECONDS", 5)  # this file now counts as long
     kp, meta = load_model(TINY).synthesize(path, seed=0)
     assert len(kp) == len(streamed) * 15 // 16000 and meta["audio"]["file"] == "long.wav"

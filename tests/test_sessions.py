@@ -24,9 +24,9 @@ def bundles(tmp_path):
     opt = tmp_path / "opt"
     shutil.copytree(plain, opt)
     gen = opt / "generator.onnx"
-    sessions.write_optimized(gen, runtime.session_options(None), runtime._file_sha256(
+    sessions.write_optimized(gen, sessions.session_options(None), sessions.cached_sha256(
         str(gen), gen.stat().st_mtime_ns))
-    runtime._session.cache_clear()
+    sessions._session.cache_clear()
     return plain, opt
 
 
@@ -61,5 +61,5 @@ def test_an_optimised_graph_that_does_not_fit_falls_back_to_the_plain_one(bundle
         graph.write_bytes(b"not an onnx graph")
     if damage != "bad graph":
         assert sessions.usable_optimized(opt / "generator.onnx", lambda: Model(opt).sha256) is None
-    runtime._session.cache_clear()
+    sessions._session.cache_clear()
     np.testing.assert_allclose(keypoints(opt), keypoints(plain), atol=1e-4)

@@ -1,4 +1,5 @@
-"""Audio front end: load and resample speech, frame counts, and the numpy mel spectrogram."""
+"""Reading speech: files, bytes, streams and arrays to validated 16 kHz mono float32 waves
+(libsndfile, else the bundled ffmpeg; long files streamed), resampled and downmixed."""
 
 from __future__ import annotations
 
@@ -7,34 +8,26 @@ import os
 import subprocess
 import tempfile
 import threading
-from functools import lru_cache
-
 import numpy as np
 
-SAMPLE_RATE = 16000  # Hz, what the generator was trained on
-FPS = 15  # pose frames per second
-N_FFT = 512  # samples per FFT (32 ms)
-WIN_LENGTH = 400  # samples in the Hann window (25 ms), zero-padded to N_FFT
-HOP_LENGTH = 160  # samples between mel frames (10 ms)
-F_MIN = 55.0  # Hz, lowest mel filter edge
-F_MAX = 7500.0  # Hz, highest mel filter edge
-N_MELS = 80  # mel bands
-CLIP_FRAMES = 64  # pose frames in one training clip (4.27 s)
-CLIP_SAMPLES = 68267  # audio samples in one training clip (64 / 15 s at 16 kHz, rounded up)
-MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+# The front end's facts live in gesturegen.frontend; re-exported here, where callers and the
+# documented API (gesturegen.audio.mel_spectrogram) have always found them.
+from gesturegen.frontend import (CLIP_FRAMES, CLIP_SAMPLES, F_MAX, F_MIN, FPS,  # noqa: F401
+                                 HOP_LENGTH, MIN_SAMPLES, N_FFT, N_MELS, SAMPLE_RATE, WIN_LENGTH,
+                                 mel_filterbank, mel_spectrogram, num_frames)
+
 FFMPEG_BLOCK = 1 << 16  # bytes read from ffmpeg at a time (1 s of 16 kHz float32)
+STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
+BLOCK_SECONDS = 30  # s of source audio per block when streaming
+MAX_AMPLITUDE = 1e3  # |sample| above this is not speech and overflows the float32 mel
 MAX_SECONDS = 4 * 3600  # s; longer input is refused before decoding (4 h is 0.9 GB at 16 kHz)
 
 __all__ = [
     "SAMPLE_RATE", "FPS", "N_FFT", "WIN_LENGTH", "HOP_LENGTH", "F_MIN", "F_MAX", "N_MELS",
     "CLIP_FRAMES", "CLIP_SAMPLES", "MIN_SAMPLES",
-    "load_audio", "resample", "ffmpeg_exe", "validate_wave", "num_frames", "mel_spectrogram", "mel_filterbank",
+    "load_audio", "read_wave", "resample", "ffmpeg_exe", "validate_wave", "num_frames",
+    "mel_spectrogram", "mel_filterbank",
 ]
-
-
-def num_frames(n_samples: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> int:
-    """Pose frames for n_samples of audio: floor(n * fps / sr), in integers (no float error)."""
-    return int(n_samples) * int(fps) // int(sample_rate)
 
 
 def validate_wave(wave, name: str = "audio") -> np.ndarray:
@@ -263,63 +256,89 @@ def _load_file_object(f, name: str) -> np.ndarray:
     return validate_wave(_ffmpeg_decode(fd, name), name)
 
 
-def _hz_to_mel(f):
-    return 2595.0 * np.log10(1.0 + np.asarray(f, dtype=np.float64) / 700.0)  # HTK
+def _read_streaming(path: str) -> np.ndarray:
+    """Long files: downmix and resample block by block into one float32 16 kHz array."""
+    import soundfile as sf  # lazily, as _read_soundfile
+    import soxr
+
+    with sf.SoundFile(path) as f:
+        sr, total = f.samplerate, f.frames
+        out = np.empty(total * SAMPLE_RATE // sr + 64, dtype=np.float32)
+        resampler = (soxr.ResampleStream(sr, SAMPLE_RATE, 1, dtype="float32",
+                                         quality="HQ") if sr != SAMPLE_RATE else None)
+        n = 0
+        block = BLOCK_SECONDS * sr
+        while True:
+            data = f.read(block, dtype="float32", always_2d=True)
+            last = len(data) < block
+            mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
+            if resampler is not None:
+                mono = resampler.resample_chunk(mono, last=last)
+            if n + len(mono) > len(out):
+                out = np.concatenate([out, np.empty(len(mono), np.float32)])
+            out[n:n + len(mono)] = mono
+            n += len(mono)
+            if last:
+                break
+    return validate_wave(out[:n], path)
 
 
-def _mel_to_hz(m):
-    return 700.0 * (10.0 ** (np.asarray(m, dtype=np.float64) / 2595.0) - 1.0)
+def _fit_length(wave: np.ndarray, frames: int, rate: int) -> np.ndarray:
+    """Trim (or pad by a few samples) a resampled wave so it has the pose frames of its
+    source, floor(frames * fps / rate); resampling rounds the length and can add one."""
+    if not rate or rate == SAMPLE_RATE:
+        return wave
+    k = frames * FPS // rate
+    lo = -(-k * SAMPLE_RATE // FPS)  # fewest samples giving k frames
+    hi = -(-(k + 1) * SAMPLE_RATE // FPS) - 1  # most samples giving k frames
+    if len(wave) > hi:
+        return wave[:hi]
+    return np.pad(wave, (0, lo - len(wave))) if len(wave) < lo else wave
 
 
-@lru_cache(maxsize=4)
-def mel_filterbank(sample_rate: int = SAMPLE_RATE, n_fft: int = N_FFT, n_mels: int = N_MELS,
-                   f_min: float = F_MIN, f_max: float = F_MAX) -> np.ndarray:
-    """(n_mels, n_fft//2+1) triangular HTK filters, unnormalised, as torchaudio's melscale_fbanks."""
-    all_freqs = np.linspace(0.0, sample_rate // 2, n_fft // 2 + 1)
-    f_pts = _mel_to_hz(np.linspace(_hz_to_mel(f_min), _hz_to_mel(f_max), n_mels + 2))
-    f_diff = np.diff(f_pts)
-    slopes = f_pts[None, :] - all_freqs[:, None]  # (n_freqs, n_mels + 2)
-    down = -slopes[:, :-2] / f_diff[:-1]
-    up = slopes[:, 2:] / f_diff[1:]
-    fb = np.maximum(0.0, np.minimum(down, up))
-    fb.setflags(write=False)  # cached and shared: keep callers from editing it
-    return fb.T
+def read_wave(audio_or_path, sample_rate: int | None = None) -> tuple[np.ndarray, str | None]:
+    """Audio -> (validated float32 16 kHz mono wave, file name or None).
 
-
-@lru_cache(maxsize=1)
-def _fb32() -> np.ndarray:
-    return np.ascontiguousarray(mel_filterbank(), dtype=np.float32)
-
-
-@lru_cache(maxsize=1)
-def _window() -> np.ndarray:
-    """Periodic Hann of WIN_LENGTH zero-padded, centred, to N_FFT (what torch.stft does)."""
-    n = np.arange(WIN_LENGTH)
-    hann = 0.5 - 0.5 * np.cos(2.0 * np.pi * n / WIN_LENGTH)
-    win = np.zeros(N_FFT, dtype=np.float32)
-    left = (N_FFT - WIN_LENGTH) // 2
-    win[left:left + WIN_LENGTH] = hann
-    win.setflags(write=False)
-    return win
-
-
-def mel_spectrogram(wave) -> np.ndarray:
-    """Power mel (N_MELS, n // HOP_LENGTH + 1) float32, equal to torchaudio's MelSpectrogram.
-
-    Centred frames with reflect padding of N_FFT // 2 on each side. torch refuses input of
-    n <= 256 samples (the pad must be shorter than the input); here numpy's reflect pad
-    repeats the reflection instead, so short input still gives n // 160 + 1 frames. Real
-    inputs are at least MIN_SAMPLES long (validate_wave), where both agree exactly.
+    A path (any audio or video; "-" is standard input), the file's bytes, a binary file
+    object, or a mono array at `sample_rate` Hz [default: 16000].
     """
-    wave = np.asarray(wave, dtype=np.float32)
-    if wave.ndim != 1 or wave.size == 0:
-        raise ValueError(f"mel_spectrogram: expected a non-empty 1-D wave, got shape {wave.shape}")
-    pad = N_FFT // 2
-    padded = np.pad(wave, pad, mode="reflect")
-    n_out = wave.size // HOP_LENGTH + 1
-    frames = np.lib.stride_tricks.sliding_window_view(padded, N_FFT)[::HOP_LENGTH][:n_out]
-    # float32 throughout (numpy >= 2 has a float32 FFT): ~2x faster than float64, and still
-    # within ~1e-6 of a float64 reference, far inside torchaudio's own float32 error.
-    spec = np.fft.rfft(frames * _window(), axis=-1)
-    power = spec.real ** 2 + spec.imag ** 2  # (T, N_FFT // 2 + 1)
-    return np.ascontiguousarray(_fb32() @ power.T, dtype=np.float32)
+    if isinstance(audio_or_path, np.ndarray) or isinstance(audio_or_path, (list, tuple)):
+        if sample_rate is None:
+            wave = validate_wave(audio_or_path, "audio")
+        else:
+            wave = resample(audio_or_path, sample_rate, "audio")
+        return _check_amplitude(wave, "audio"), None
+    if sample_rate is not None:
+        raise ValueError(f"sample_rate={sample_rate} is for arrays; a file gives its own rate, "
+                         f"so leave sample_rate out")
+    if isinstance(audio_or_path, (bytes, bytearray, memoryview)) or hasattr(audio_or_path, "read"):
+        name = getattr(audio_or_path, "name", None)
+        name = os.path.basename(name) if isinstance(name, str) else None
+        return _check_amplitude(load_audio(audio_or_path), name or "audio"), name
+    if not isinstance(audio_or_path, (str, os.PathLike)):
+        raise ValueError(f"audio must be a path, bytes, a binary file object or a 1-D array, "
+                         f"got {type(audio_or_path).__name__}")
+    path = os.fspath(audio_or_path)
+    if path == "-":
+        return _check_amplitude(load_audio(path), "standard input"), None
+    seconds, frames, rate = 0, 0, 0
+    if os.path.isfile(path):  # never probe a FIFO: it can be read only once
+        try:
+            import soundfile as sf  # lazily, as _read_soundfile
+
+            info = sf.info(path)
+            seconds, frames, rate = info.duration, info.frames, info.samplerate
+        except Exception:  # not for libsndfile: load_audio decodes it with ffmpeg, streamed
+            seconds, frames, rate = 0, 0, 0
+    if rate:
+        check_duration(frames, rate, path)  # before decoding a day of audio
+    wave = _read_streaming(path) if seconds > STREAM_SECONDS else load_audio(path)
+    return _check_amplitude(_fit_length(wave, frames, rate), path), os.path.basename(path)
+
+
+def _check_amplitude(wave: np.ndarray, name: str) -> np.ndarray:
+    peak = float(np.max(np.abs(wave)))
+    if peak > MAX_AMPLITUDE:
+        raise ValueError(f"{name}: audio peaks at {peak:.3g}, far outside the [-1, 1] of "
+                         f"speech audio (limit {MAX_AMPLITUDE:g}); normalise the file")
+    return wave

@@ -162,7 +162,8 @@ def _one(task: tuple) -> str | None:
         if _key(src) != src.encode("utf-8", "replace"):
             raise ValueError("the file name is not valid UTF-8, which the audio reader "
                              "needs; rename the file")
-        from gesturegen.runtime import load_model, read_wave
+        from gesturegen.audio import read_wave
+        from gesturegen.runtime import load_model
 
         model = load_model(model_dir, threads=1)  # one intra-op thread per job, cached
         wave, name = read_wave(src)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen import audio
+from gesturegen.frontend import CLIP_FRAMES
 from gesturegen.files import atomic_path
 from gesturegen.files import sha256 as file_sha256  # re-exported: the tests' name
 
@@ -31,7 +32,6 @@ TEMPLATE_KINDS = ("bp", "vae", "none")
 MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
 QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
-CLIP_FRAMES = 64  # training clip length, frames (4.27 s at 15 fps)
 BUNDLE_FILES = (GENERATOR_FILE, ENCODER_FILE, DECODER_FILE, TEMPLATES_FILE,
                 FLOW_FEATURES_FILE, FTD_ENCODER_FILE)  # the hashed ones
 # Bounds on what a bundle may ask of the runtime; far beyond any real model, well below

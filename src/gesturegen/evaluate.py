@@ -26,8 +26,8 @@ from gesturegen import realism
 from gesturegen import skeleton as sk
 from gesturegen.config import ENCODER_FILE, FTD_ENCODER_FILE, file_sha256
 from gesturegen.files import atomic_path
+from gesturegen.frontend import CLIP_FRAMES
 
-CLIP_FRAMES = 64  # frames per SDT clip and per template-encoder input
 DEFAULT_MAX_CLIPS = 60  # clips evaluated by default: enough for a 32-d FTD, under a minute
 DEFAULT_SAMPLES = 2  # generations per clip; 2 is the least that gives sample diversity
 TEMPLATE_MODES = ("train", "normal", "gt")

@@ -164,7 +164,7 @@ def decode_sheet(model, out_png, directions: int = 3, vae=None) -> dict:
     import gesturegen
     from gesturegen import evaluate as ev
     from gesturegen.render import contact_sheet
-    from gesturegen.runtime import model_space_to_keypoints
+    from gesturegen.skeleton import model_space_to_keypoints
 
     with tempfile.TemporaryDirectory(prefix="gg-sheet-") as work:
         bundle = ev.resolve_bundle(vae if vae is not None else model, work)

@@ -1,4 +1,5 @@
-"""A graph's pre-optimised onnxruntime form: written beside it, keyed to the CPU, used where it fits."""
+"""onnxruntime sessions: the runtime's options, one cached session per graph, and a graph's
+pre-optimised form (written beside it, keyed to the CPU, used where it fits)."""
 
 # onnxruntime optimises a graph at every session start (about a third of a paper-size cold
 # start). The graph optimised at level ALL is saved once (`generator.opt.onnx`) and loaded with
@@ -12,7 +13,10 @@ from __future__ import annotations
 import json
 import os
 import platform
+from functools import lru_cache
 from pathlib import Path
+
+from gesturegen.files import sha256
 
 OPT_SUFFIX = ".opt.onnx"  # generator.onnx -> generator.opt.onnx
 KEY_SUFFIX = ".opt.json"  # generator.onnx -> generator.opt.json
@@ -41,7 +45,7 @@ def _simd_flags() -> list[str]:
 
 def hardware_key(source_sha256: str) -> dict:
     """What an ALL-optimised graph depends on besides the graph itself."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # lazily, as session_options
 
     return {"onnxruntime": ort.__version__, "machine": platform.machine(),
             "simd": _simd_flags(), "source_sha256": source_sha256}
@@ -50,7 +54,7 @@ def hardware_key(source_sha256: str) -> dict:
 def write_optimized(onnx_path, options, source_sha256: str) -> Path:
     """Optimise `onnx_path` at level ALL with `options` and save the result and its key
     beside it (atomically); returns the optimised file's path."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # lazily, as session_options
 
     opt, key = optimized_paths(onnx_path)
     tmp = opt.with_name(f".{opt.name}.tmp-{os.getpid()}")
@@ -82,3 +86,49 @@ def usable_optimized(onnx_path, source_sha256) -> Path | None:
     if any(made_for.get(k) != here[k] for k in ("onnxruntime", "machine", "simd")):
         return None
     return opt if made_for.get("source_sha256") == source_sha256() else None
+
+
+def session_options(threads: int | None):
+    """The runtime's onnxruntime options: level-ALL graphs, one thread pool, errors only."""
+    import onnxruntime as ort  # lazily: `gesturegen --help` and the writers do without it
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.intra_op_num_threads = int(threads) if threads else (os.cpu_count() or 1)
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    # Memory patterns are planned per input shape; windows of changing length then pile up
+    # blocks (~120 MB more at 30 s paper size) for no measurable speed-up.
+    opts.enable_mem_pattern = False
+    opts.log_severity_level = 3  # errors only: the graph warnings mean nothing to a user
+    return opts
+
+
+@lru_cache(maxsize=16)
+def _session(path: str, mtime_ns: int, threads: int | None):
+    import onnxruntime as ort  # lazily, as above
+
+    opts = session_options(threads)
+    opt = usable_optimized(path, lambda: cached_sha256(path, mtime_ns))
+    if opt is not None:  # optimised at export for this CPU: skip re-optimising every start
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        try:
+            return ort.InferenceSession(str(opt), opts, providers=["CPUExecutionProvider"])
+        except Exception:  # a damaged optimised file: the plain graph below still works
+            opts = session_options(threads)
+    try:
+        return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own exception types
+        raise RuntimeError(f"{path}: onnxruntime cannot load this model ({e}); the bundle may "
+                           f"be damaged or need a newer onnxruntime") from e
+
+
+def get_session(path: Path, threads: int | None = None):
+    """One cached onnxruntime session per (file, version on disk, thread count)."""
+    return _session(str(path), path.stat().st_mtime_ns, threads)
+
+
+@lru_cache(maxsize=8)
+def cached_sha256(path: str, mtime_ns: int) -> str:
+    """sha256 of a file, cached per (path, version on disk)."""
+    return sha256(path)

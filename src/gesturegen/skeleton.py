@@ -1,4 +1,5 @@
-"""OpenPose 137 keypoint layout, the model's 121-point form, hierarchy, normalisation, edges."""
+"""OpenPose 137 keypoint layout, the model's 121-point form, hierarchy, normalisation, edges,
+and pixels <-> a bundle's normalized model space."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 
 NUM_KEYPOINTS = 137  # BODY_25 + face 70 + left hand 21 + right hand 21
 NUM_LANDMARKS = 121  # the 122 upper-body points a model produces, minus the neck (its origin)
+EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
 
 BODY = slice(0, 25)
 FACE = slice(25, 95)
@@ -171,3 +173,63 @@ def frames_major(pose: np.ndarray) -> np.ndarray:
 def channels_first(keypoints: np.ndarray) -> np.ndarray:
     """Runtime form (F, 137, 3) -> data-pack form (F, 3, 137)."""
     return np.ascontiguousarray(np.swapaxes(keypoints, -1, -2))
+
+
+# -- pixel <-> model space (the bundle's statistics, pose form and canvas) ------------------
+
+def model_space_to_keypoints(poses: np.ndarray, cfg, canvas=None) -> np.ndarray:
+    """(F, 2, 121) normalized -> (F, 137, 3) pixels by a ModelConfig `cfg`: denormalize, to
+    global, scale, place the neck at its anchor.
+
+    A canvas other than the model's scales the figure uniformly and keeps it centred."""
+    rel = denormalize(poses, cfg.mean, cfg.std)
+    if cfg.hierarchical:
+        rel = to_global(rel)
+    rel = rel * np.float32(cfg.scale_factor)
+    anchor = np.asarray(cfg.anchor, dtype=np.float32)
+    if canvas is not None and tuple(canvas) != tuple(cfg.canvas):
+        k = min(canvas[0] / cfg.canvas[0], canvas[1] / cfg.canvas[1])
+        centre_old = np.asarray(cfg.canvas, np.float32) / 2
+        anchor = np.asarray(canvas, np.float32) / 2 + (anchor - centre_old) * k
+        rel = rel * np.float32(k)
+    pose = to_absolute(rel.astype(np.float32), anchor)
+    return frames_major(pose).astype(np.float32, copy=False)
+
+
+def _shoulder_width(xy: np.ndarray) -> np.ndarray:
+    """Neck-relative global (..., 2, 121) -> shoulder distance (121 indices 1 and 4)."""
+    return np.linalg.norm(xy[..., :, 1] - xy[..., :, 4], axis=-1)
+
+
+def keypoints_to_model_space(keypoints: np.ndarray, cfg) -> np.ndarray:
+    """(F, 137, 3) pixels of anyone -> (F, 2, 121) normalized model space for the encoder.
+
+    The clip is rescaled so its median shoulder width matches the model's mean pose (so a clip
+    of any size and framing works). Points with c = 0 (and a part whose root is missing) are
+    set to 0, the mean, as the encoder has no notion of missing points; values are clipped
+    to +-8 std so one wrong detection cannot dominate.
+    """
+    pose = channels_first(np.asarray(keypoints, dtype=np.float32))
+    rel, _ = to_relative(pose)
+    conf = rel[:, 2, :] > 0
+    neck_ok = pose[:, 2, NECK] > 0
+    conf &= neck_ok[:, None]
+    xy = rel[:, :2, :]
+    width = _shoulder_width(xy)[conf[:, 1] & conf[:, 4]]
+    mean_global = cfg.mean_2x121
+    if cfg.hierarchical:
+        mean_global = to_global(mean_global)
+    target = float(_shoulder_width(mean_global))
+    if width.size and np.median(width) > 1e-3:
+        xy = xy * np.float32(target / np.median(width))
+    else:  # no shoulders seen: assume the clip is in the model's own output scale
+        xy = xy / np.float32(cfg.scale_factor)
+    if cfg.hierarchical:
+        xy = to_hierarchical(xy)
+        conf[:, FACE_121] &= conf[:, [HEAD_ROOT]]
+        conf[:, HAND_LEFT_121] &= conf[:, [HAND_ROOT_LEFT]]
+        conf[:, HAND_RIGHT_121] &= conf[:, [HAND_ROOT_RIGHT]]
+    norm = normalize(xy, cfg.mean, cfg.std)
+    norm[~np.repeat(conf[:, None, :], 2, axis=1)] = 0.0
+    # A wrong detection can sit hundreds of std away; keep it from dominating the template.
+    return np.clip(norm, -EXAMPLE_CLIP_STD, EXAMPLE_CLIP_STD)

@@ -8,13 +8,16 @@ without them. The same seed gives the same standard-normal draw z either way: x 
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import numpy as np
 
-CLIP_FRAMES = 64  # frames the template encoder takes (the training clip length)
+from gesturegen import skeleton
+from gesturegen.frontend import CLIP_FRAMES
+from gesturegen.writers import read_keypoints
+
 EXAMPLE_STEP = 32  # frames between the 64-frame windows averaged for a longer example clip
-MODES = ("sample", "index", "mix", "example", "none")
 
 
 class TemplateError(ValueError):
@@ -137,3 +140,70 @@ def from_example(poses: np.ndarray, encode: Callable[[np.ndarray], np.ndarray]) 
     batch = np.stack([poses[s:s + CLIP_FRAMES] for s in starts])
     mu = np.asarray(encode(batch), dtype=np.float64)
     return mu.mean(axis=0).astype(np.float32)
+
+
+def resolve(cfg, model_name: str, learned, encode, seed=None, template=None,
+            template_index=None, template_mix=None, template_from=None) -> tuple:
+    """The one place template options are resolved -> (vector (dim,) or None, meta).
+
+    `cfg` is the bundle's ModelConfig, `learned` its templates.npy rows (or None), `encode`
+    its template encoder ((N, 64, 2, 121) -> (N, dim)) for `template_from`."""
+    given = [x is not None for x in (template, template_index, template_mix, template_from)]
+    if sum(given) > 1 or (any(given) and seed is not None):
+        raise TemplateError("give at most one of seed, template, template_index, "
+                            "template_mix, template_from")
+    if cfg.template_kind == "none":
+        if any(given):
+            raise TemplateError(f"model {model_name!r} takes no template")
+        return None, {"mode": "none"}
+    if template is not None:
+        vec = np.asarray(template, dtype=np.float32).reshape(-1)
+        if vec.shape != (cfg.template_dim,):
+            raise TemplateError(f"template must have {cfg.template_dim} values, "
+                                f"got {vec.size}")
+        meta = {"mode": "vector"}
+    elif template_index is not None:
+        vec, meta = from_index(learned, template_index), {
+            "mode": "index", "index": int(template_index)}
+    elif template_mix is not None:
+        pairs = (parse_mix(template_mix) if isinstance(template_mix, str)
+                 else list(template_mix))
+        vec = mix(learned, pairs)
+        meta = {"mode": "mix", "mix": [[int(k), float(w)] for k, w in pairs]}
+    elif template_from is not None:
+        vec, meta = _from_source(template_from, cfg, model_name, encode)
+    else:
+        seed = 0 if seed is None else int(seed)
+        # N(0, I), not `sample`'s fit to the learned templates: on the bundled
+        # default that fit moves seed 0's hands off the canvas (see models/README.md).
+        vec = sample(seed, cfg.template_dim)
+        meta = {"mode": "sample", "seed": seed}
+    meta["vector"] = [round(float(v), 6) for v in vec]
+    return vec, meta
+
+
+def _from_source(source, cfg, model_name: str, encode) -> tuple:
+    """(vector, meta) encoded from an example clip (a keypoint file or an (F, 137, 3) array)."""
+    if cfg.template_kind != "vae":  # an encoder of a bp bundle maps elsewhere
+        raise TemplateError(
+            f"model {model_name!r} has {cfg.template_kind} templates, which no "
+            f"encoder maps examples into; --template-from needs a VAE model")
+    if isinstance(source, (str, os.PathLike)):
+        keypoints, _ = read_keypoints(source)
+        name = os.path.basename(os.fspath(source))
+    else:
+        keypoints, name = np.asarray(source, dtype=np.float32), None
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (137, 3):
+        raise ValueError(f"{name or 'example'}: keypoints must be (F, 137, 3), "
+                         f"got {keypoints.shape}")
+    if len(keypoints) < CLIP_FRAMES:
+        raise ValueError(
+            f"{name or 'example'}: a template example needs at least "
+            f"{CLIP_FRAMES} frames, this clip has {len(keypoints)}")
+    if not np.any(keypoints[:, skeleton.NECK, 2] > 0):
+        raise ValueError(f"{name or 'example'}: no frame of this clip has a detected "
+                         f"person (neck confidence 0 throughout); give a clip with one")
+    poses = skeleton.keypoints_to_model_space(keypoints, cfg)
+    vec = from_example(poses, encode)
+    meta = {"mode": "example", "example": name, "example_frames": len(keypoints)}
+    return vec, meta

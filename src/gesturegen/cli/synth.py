@@ -159,7 +159,7 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
 def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict,
                temperature=None) -> None:
     import gesturegen
-    from gesturegen.runtime import read_wave
+    from gesturegen.audio import read_wave
 
     wave, name = read_wave(src)
     long_audio = len(wave) > PROGRESS_SECONDS * net.config.sample_rate

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import click
 
-RECIPES = ["vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body",
-           "moglow"]  # mirrors train.runs.RECIPES
-PRESETS = ["sdt", "small", "tiny"]
+from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
 
 
 @click.command()
@@ -15,7 +13,7 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--data", type=click.Path(file_okay=False), default=None,
               help="Speaker folder in the SDT layout (processed_137.csv, stats.json).")
 @click.option("-o", "--output", "--out", "out", type=click.Path(), default=None, help="Run folder to create.")
-@click.option("--preset", type=click.Choice(PRESETS), default="sdt", show_default=True,
+@click.option("--preset", type=click.Choice(PRESET_NAMES), default="sdt", show_default=True,
               help="Model size: sdt (paper), small (CPU), tiny (tests).")
 @click.option("--epochs", type=int, default=None, help="Epochs to train [default: 100].")
 @click.option("--steps", type=int, default=None, help="Steps to train (instead of --epochs).")
@@ -31,7 +29,7 @@ PRESETS = ["sdt", "small", "tiny"]
               show_default=True, help="Where to train; auto picks CUDA when torch sees a GPU.")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the weights, templates and data order: same seed, same run.")
-@click.option("--norm", type=click.Choice(["BN", "IN", "IN*"]), default=None,
+@click.option("--norm", type=click.Choice(NORMS), default=None,
               help="Normalisation [default: IN* for generators, BN for the VAE].")
 @click.option("--global-pose", is_flag=True,
               help="Global neck-relative poses instead of the hierarchical form.")
@@ -69,7 +67,6 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
     if recipe is None and resume is None:
         raise click.UsageError("give --recipe NAME (or --resume RUN)")
     from gesturegen.train.loop import train as run_training  # torch loads only here
-    from gesturegen.train.setup import TrainOptions
 
     quiet = quiet or bool((ctx.obj or {}).get("quiet"))
     options = TrainOptions(

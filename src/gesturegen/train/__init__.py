@@ -1,32 +1,22 @@
-"""Training in torch: the SDT models, the recipes, the run folder. The runtime never imports this."""
+"""Training in torch: the SDT models, the recipes, the run folder. The runtime never imports this.
+
+Names load lazily (PEP 562), so `gesturegen.train.options` (torch-free) imports without torch.
+"""
 
 from __future__ import annotations
 
-from gesturegen.train.models import (
-    PRESETS,
-    Generator,
-    TemplateVAE,
-    build_generator,
-    build_template_vae,
-    num_parameters,
-    reference_key,
-)
+import importlib
 
-__all__ = [
-    "PRESETS", "Generator", "TemplateVAE", "build_generator", "build_template_vae",
-    "num_parameters", "reference_key", "load_run", "train",
-]
+_LAZY = {  # public name -> module that defines it
+    "PRESETS": "models", "Generator": "models", "TemplateVAE": "models",
+    "build_generator": "models", "build_template_vae": "models", "num_parameters": "models",
+    "reference_key": "models", "load_run": "runs", "train": "loop",
+}
+
+__all__ = sorted(_LAZY)
 
 
-def load_run(run_dir, checkpoint=None):
-    """(config dict, model in eval mode, extras) of a run folder; see `gesturegen.train.runs`."""
-    from gesturegen.train.runs import load_run as _load_run
-
-    return _load_run(run_dir, checkpoint)
-
-
-def train(options):
-    """Run a recipe with a `TrainOptions`; see `gesturegen.train.loop`."""
-    from gesturegen.train.loop import train as _train
-
-    return _train(options)
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"gesturegen.train.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'gesturegen.train' has no attribute {name!r}")

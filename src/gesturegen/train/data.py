@@ -9,11 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gesturegen import audio, skeleton
+from gesturegen.frontend import CLIP_AUDIO, CLIP_FRAMES
 
-CLIP_FRAMES = 64  # pose frames per clip
-# The reference crops/pads every clip's audio to parse_audio_length(68267): a whole number
-# of pose frames' worth of samples, int(64 * 16000 / 15) = 68266.
-CLIP_AUDIO = int(CLIP_FRAMES * audio.SAMPLE_RATE / audio.FPS)  # 68266 samples
 MEL_FRAMES = CLIP_AUDIO // audio.HOP_LENGTH + 1  # 427 mel frames per clip
 
 

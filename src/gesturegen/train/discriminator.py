@@ -16,8 +16,6 @@ from torch import nn
 
 from gesturegen.train.models import POSE_CHANNELS, ConvNormAct, get_preset
 
-LAMBDA_GAN = 0.1  # reference VOICE2POSE.POSE_DISCRIMINATOR.LAMBDA_GAN of the s2g config
-
 
 class MotionDiscriminator(nn.Module):
     """(B, F, 2, 121) poses -> (B, ~F/4) LSGAN scores of their frame-to-frame motion."""

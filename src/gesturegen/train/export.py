@@ -8,30 +8,27 @@ frames (the mel length alone gives one frame too few for lengths not a multiple 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import logging
 import os
 import shutil
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from gesturegen import audio
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, FTD_ENCODER_FILE,
                                GENERATOR_FILE, TEMPLATES_FILE, ModelConfig, bundle_hashes,
-                               model_card)
+                               default_anchor, model_card)
 from gesturegen.files import replace_dir, temp_name
-from gesturegen.runtime import _file_sha256, session_options
-from gesturegen.sessions import write_optimized
+from gesturegen.sessions import cached_sha256, session_options, write_optimized
+from gesturegen.skeleton import to_global
+from gesturegen.train.flow_export import write_flow_graphs
+from gesturegen.train.onnx_check import (EXPORT_FRAMES, OPSET, PARITY_TOL, example_mel,
+                                         onnx_export, onnx_export_traced, parity, vae_parity)
+from gesturegen.train.quantize import quantize_in_place
+from gesturegen.train.runs import load_run, read_metrics
 
-OPSET = 18
-PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
-PARITY_SECONDS = (4.3, 9.71, 24.0)  # s of random audio; 9.71 s is not a multiple of 160 samples
-EXPORT_FRAMES = 64  # frames of the example input the graph is traced with
 # Shortest num_frames the graph is exported for: the runtime pads shorter audio to a 64-frame
 # clip, and promising torch.export as much lets it prove every UNet level (down to F / 32)
 # is longer than 1, which instance norm over time (--norm IN) needs.
@@ -87,77 +84,25 @@ class EncoderGraph(nn.Module):
         return self.encoder(poses)
 
 
-def _example_mel(frames: int = EXPORT_FRAMES, seed: int = 0) -> torch.Tensor:
-    n = frames * audio.SAMPLE_RATE // audio.FPS
-    wave = np.random.default_rng(seed).standard_normal(n).astype(np.float32) * 0.1
-    return torch.from_numpy(audio.mel_spectrogram(wave))[None]
-
-
-@contextlib.contextmanager
-def quiet():
-    """Silence the exporter's and quantizer's warnings and progress lines for one call."""
-    loggers = [logging.getLogger(), logging.getLogger("torch")]
-    levels = [lg.level for lg in loggers]
-    try:
-        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-            warnings.simplefilter("ignore")
-            for lg in loggers:
-                lg.setLevel(logging.ERROR)
-            yield
-    finally:
-        for lg, level in zip(loggers, levels):
-            lg.setLevel(level)
-
-
-def _onnx_export(module, args, path, input_names, output_names, dynamic_shapes) -> None:
-    with quiet():
-        torch.onnx.export(module, args, str(path), dynamo=True, opset_version=OPSET,
-                          external_data=False, input_names=input_names,
-                          output_names=output_names, dynamic_shapes=dynamic_shapes,
-                          verbose=False)
-    _strip(path)
-
-
-def _strip(path) -> None:
-    """Drop the exporter's per-node debug metadata (FX node text, stack traces): it is most
-    of a small model's file and means nothing at inference."""
-    import onnx
-
-    model = onnx.load(str(path))
-    for node in model.graph.node:
-        del node.metadata_props[:]
-        node.doc_string = ""
-    onnx.save(model, str(path))
-
-
-def _onnx_export_traced(module, args, path, input_names, output_names, dynamic_axes) -> None:
-    """The TorchScript exporter: it maps nn.LSTM to ONNX's LSTM over a dynamic length."""
-    with quiet():
-        torch.onnx.export(module, args, str(path), dynamo=False, opset_version=OPSET,
-                          input_names=input_names, output_names=output_names,
-                          dynamic_axes=dynamic_axes)
-    _strip(path)
-
-
 def export_generator(generator: nn.Module, path) -> None:
     """Write generator.onnx with a dynamic mel length and the num_frames input."""
     generator = generator.eval()
     if getattr(generator, "exporter", "dynamo") == "torchscript":  # no template input
         nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
-        _onnx_export_traced(GeneratorGraphTraced(generator).eval(), (_example_mel(), nf), path,
+        onnx_export_traced(GeneratorGraphTraced(generator).eval(), (example_mel(), nf), path,
                             ["mel", "num_frames"], ["poses"],
                             {"mel": {2: "T"}, "poses": {1: "F"}})
         return
     time_dim = torch.export.Dim("T", min=24)  # 24 mel frames: the audio encoder's minimum
-    mel = _example_mel()
+    mel = example_mel()
     nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
     if getattr(generator, "template_dim", 0):
         tpl = torch.zeros(1, generator.template_dim)
-        _onnx_export(GeneratorGraph(generator), (mel, tpl, nf), path,
+        onnx_export(GeneratorGraph(generator), (mel, tpl, nf), path,
                      ["mel", "template", "num_frames"], ["poses"],
                      {"mel": {2: time_dim}, "template": None, "num_frames": None})
     else:
-        _onnx_export(GeneratorGraphNoTemplate(generator), (mel, nf), path,
+        onnx_export(GeneratorGraphNoTemplate(generator), (mel, nf), path,
                      ["mel", "num_frames"], ["poses"], {"mel": {2: time_dim}, "num_frames": None})
 
 
@@ -167,73 +112,13 @@ def export_vae(vae: nn.Module, folder, decoder: bool = True,
     vae = vae.eval()
     batch = torch.export.Dim("B", min=1, max=4096)
     poses = torch.zeros(2, EXPORT_FRAMES, 2, 121)
-    _onnx_export(EncoderGraph(vae), (poses,), Path(folder) / encoder_file, ["poses"],
+    onnx_export(EncoderGraph(vae), (poses,), Path(folder) / encoder_file, ["poses"],
                  ["mu", "logvar"], {"poses": {0: batch}})
     if not decoder:
         return
     code = torch.zeros(2, vae.code_dim)
-    _onnx_export(vae.decoder, (code,), Path(folder) / DECODER_FILE, ["code"], ["poses"],
+    onnx_export(vae.decoder, (code,), Path(folder) / DECODER_FILE, ["code"], ["poses"],
                  {"code": {0: batch}})
-
-
-def generator_feeds(wave: np.ndarray, dim: int, rng) -> dict:
-    """onnxruntime inputs for a wave, cropped to whole frames as the runtime does."""
-    frames = audio.num_frames(len(wave))
-    feeds = {"mel": audio.mel_spectrogram(wave[:frames * audio.SAMPLE_RATE // audio.FPS])[None],
-             "num_frames": np.array([frames], dtype=np.int64)}
-    if dim:
-        feeds["template"] = rng.standard_normal((1, dim)).astype(np.float32)
-    return feeds
-
-
-def random_feeds(seconds: float, dim: int, seed: int) -> dict:
-    """Feeds of white noise `seconds` long (parity checks)."""
-    rng = np.random.default_rng(seed)
-    wave = (rng.standard_normal(int(round(seconds * audio.SAMPLE_RATE))) * 0.1).astype(np.float32)
-    return generator_feeds(wave, dim, rng)
-
-
-def session(path):
-    from gesturegen.runtime import session_options
-    import onnxruntime as ort
-
-    return ort.InferenceSession(str(path), session_options(None),
-                                providers=["CPUExecutionProvider"])
-
-
-def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> dict:
-    """Run torch and onnxruntime on random audio of each length; max abs diff per length."""
-    sess = session(onnx_path)
-    dim = int(getattr(generator, "template_dim", 0))
-    out = {"seconds": list(seconds), "max_abs_diff": [], "frames": []}
-    for i, s in enumerate(seconds):
-        feeds = random_feeds(s, dim, seed + i)
-        got = sess.run(["poses"], feeds)[0]
-        with torch.no_grad():
-            tpl = torch.from_numpy(feeds["template"]) if dim else None
-            ref = generator(torch.from_numpy(feeds["mel"]), int(feeds["num_frames"][0]), tpl)
-        ref = ref.numpy()
-        if got.shape != ref.shape or got.shape[1] != int(feeds["num_frames"][0]):
-            raise RuntimeError(f"{onnx_path}: onnxruntime gives shape {got.shape}, torch "
-                               f"{ref.shape} for {s} s of audio")
-        out["max_abs_diff"].append(float(np.abs(got - ref).max()))
-        out["frames"].append(int(got.shape[1]))
-    return out
-
-
-def vae_parity(vae: nn.Module, folder, seed=0, encoder_file: str = ENCODER_FILE) -> float:
-    """Max abs difference of encoder mu (and decoder poses when exported), ORT vs torch."""
-    rng = np.random.default_rng(seed)
-    poses = rng.standard_normal((3, EXPORT_FRAMES, 2, 121)).astype(np.float32)
-    mu = session(Path(folder) / encoder_file).run(["mu"], {"poses": poses})[0]
-    with torch.no_grad():
-        worst = float(np.abs(mu - vae.encoder(torch.from_numpy(poses))[0].numpy()).max())
-        if encoder_file == ENCODER_FILE and (Path(folder) / DECODER_FILE).is_file():
-            code = rng.standard_normal((3, vae.code_dim)).astype(np.float32)
-            got = session(Path(folder) / DECODER_FILE).run(["poses"], {"code": code})[0]
-            ref = vae.decoder(torch.from_numpy(code)).numpy()
-            worst = max(worst, float(np.abs(got - ref).max()))
-    return worst
 
 
 def _replace_dir(tmp: Path, out: Path) -> None:
@@ -315,8 +200,6 @@ def _fill_bundle(tmp: Path, generator, cfg, vae, templates, quantize, force, che
         cfg.num_templates = len(rows)
     cfg.quantize = quantize
     if quantize != "none":
-        from gesturegen.train.quantize import quantize_in_place  # onnxruntime.quantization is slow to import
-
         log.info("quantizing the generator (%s)", quantize)
         report["quantization"] = quantize_in_place(tmp / GENERATOR_FILE, cfg, quantize, force)
     write_optimized_generator(tmp / GENERATOR_FILE)
@@ -346,14 +229,12 @@ def _ftd_encoder(tmp: Path, encoder, check: bool) -> dict:
 def write_optimized_generator(gen_path: Path) -> Path:
     """Save onnxruntime's level-ALL optimised generator beside it, so sessions on a CPU like
     this one start without re-optimising (see gesturegen.sessions)."""
-    sha = _file_sha256(str(gen_path), gen_path.stat().st_mtime_ns)
+    sha = cached_sha256(str(gen_path), gen_path.stat().st_mtime_ns)
     return write_optimized(gen_path, session_options(None), sha)
 
 
 def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
     """training and metrics entries of model.json from a run folder."""
-    from gesturegen.train.runs import read_metrics
-
     try:
         records = read_metrics(run_dir)
     except (OSError, ValueError):
@@ -376,8 +257,6 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
 
 def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> ModelConfig:
     """ModelConfig of a training run's config.json (stats, template kind, preset)."""
-    from gesturegen.skeleton import to_global
-
     hier = bool(config.get("hierarchical", True))
     stats = config.get("stats") or {}
     part = stats.get("hierarchical" if hier else "relative", stats)
@@ -387,8 +266,6 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
     scale = float(stats.get("scale_factor", 1.0))
     mean = np.asarray(part["mean"], dtype=np.float32).reshape(2, 121)
     kind = config["template"]["kind"]
-    from gesturegen.config import default_anchor
-
     return ModelConfig(
         name=name, mean=list(map(float, part["mean"])), std=list(map(float, part["std"])),
         scale_factor=scale, hierarchical=hier,
@@ -404,8 +281,6 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
 def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,
                name: str | None = None, checkpoint=None, metrics: dict | None = None) -> dict:
     """A generator training run (+ its or another run's template VAE) -> model bundle."""
-    from gesturegen.train import load_run
-
     config, model, extras = load_run(run_dir, checkpoint)
     if config["model"]["kind"] == "vae":
         raise ValueError(f"{run_dir}: is a template VAE run; export a generator run and give "
@@ -435,8 +310,6 @@ def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bo
                           dict(run_metrics, **(metrics or {})))
     graphs = None
     if config["model"]["kind"] == "moglow":
-        from gesturegen.train.flow_export import write_flow_graphs  # it builds on this module
-
         if quantize != "none":
             raise ValueError(f"{run_dir}: a flow (moglow) bundle is exported in fp32 only; "
                              f"drop --quantize")

@@ -15,11 +15,11 @@ import torch
 
 from gesturegen import flow
 from gesturegen.config import GENERATOR_FILE, ModelConfig
-from gesturegen.runtime import model_space_to_keypoints
-from gesturegen.train.export import (EXPORT_FRAMES, OPSET, PARITY_TOL, _example_mel,
-                                     _onnx_export_traced, random_feeds, session)
+from gesturegen.skeleton import model_space_to_keypoints
 from gesturegen.train.moglow import (COND_DIM, POSE_CHANNELS, POSE_CONTEXT, FeatureGraph, MoGlow,
                                     StepGraph)
+from gesturegen.train.onnx_check import (EXPORT_FRAMES, OPSET, PARITY_TOL, example_mel,
+                                         onnx_export_traced, random_feeds, session)
 
 SAMPLE_FRAMES = 64  # frames of the seeded sample compared in pixels
 SAMPLE_TOL_PX = 1e-3  # px, runtime numpy loop vs torch sampler at the model's canvas
@@ -30,10 +30,10 @@ def export_graphs(model: MoGlow, folder) -> None:
     model = model.eval()
     h, c = model.zero_state(1)
     step_inputs = (torch.zeros(1, POSE_CHANNELS), torch.zeros(1, COND_DIM), h, c)
-    _onnx_export_traced(StepGraph(model).eval(), step_inputs, Path(folder) / GENERATOR_FILE,
+    onnx_export_traced(StepGraph(model).eval(), step_inputs, Path(folder) / GENERATOR_FILE,
                         ["z", "cond", "h", "c"], ["pose", "h_out", "c_out"], None)
     nf = torch.tensor([EXPORT_FRAMES], dtype=torch.int64)
-    _onnx_export_traced(FeatureGraph(model).eval(), (_example_mel(), nf),
+    onnx_export_traced(FeatureGraph(model).eval(), (example_mel(), nf),
                         Path(folder) / flow.FEATURES_FILE, ["mel", "num_frames"], ["features"],
                         {"mel": {2: "T"}, "features": {1: "F"}})
 

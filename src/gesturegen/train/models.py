@@ -25,12 +25,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gesturegen.frontend import CLIP_FRAMES  # noqa: F401  (recipes take it from here)
+from gesturegen.train.options import NORMS, PRESET_WIDTHS
+
 NUM_LANDMARKS = 121  # points in the model's pose form
 POSE_CHANNELS = 2 * NUM_LANDMARKS  # 242 = x row then y row
-CLIP_FRAMES = 64  # frames per training clip (4.27 s at 15 fps)
 LEAKY_SLOPE = 0.2  # LeakyReLU negative slope, as the reference
 NORM_EPS = 1e-5  # torch's instance-norm epsilon
-NORMS = ("BN", "IN", "IN*")
 TEMPLATE_KINDS = ("clip", "frame", None)
 
 
@@ -46,11 +47,7 @@ class Preset:
         return max(4, int(round(n * self.width)))
 
 
-PRESETS = {
-    "sdt": Preset("sdt", 1.0),  # the paper: 7,075,122 / 3,164,018 parameters
-    "small": Preset("small", 0.25),  # trains on 2 CPU cores
-    "tiny": Preset("tiny", 0.0625),  # tests
-}
+PRESETS = {name: Preset(name, width) for name, width in PRESET_WIDTHS.items()}
 
 
 def get_preset(preset) -> Preset:

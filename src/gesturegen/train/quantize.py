@@ -10,7 +10,9 @@ import numpy as np
 
 from gesturegen import audio
 from gesturegen.config import ModelConfig
-from gesturegen.train.export import PARITY_SECONDS, generator_feeds, quiet, random_feeds, session
+from gesturegen.skeleton import model_space_to_keypoints
+from gesturegen.train.onnx_check import (PARITY_SECONDS, generator_feeds, quiet, random_feeds,
+                                         session)
 
 CALIBRATION_CLIPS = 16  # clips of 4.3 s calibrate int8 activation ranges
 # Leading Conv2d layers kept fp32: on 24 s of held-out real speech (paper size, 720p) int8
@@ -27,8 +29,6 @@ log = logging.getLogger("gesturegen.export")
 
 def pixel_difference(cfg: ModelConfig, onnx_a, onnx_b, seconds=PARITY_SECONDS, seed=0) -> dict:
     """Mean and max keypoint distance (px at the model's canvas, 720p) between two graphs."""
-    from gesturegen.runtime import model_space_to_keypoints
-
     sa, sb = session(onnx_a), session(onnx_b)
     dim = cfg.template_dim if cfg.template_kind != "none" else 0
     dists = []

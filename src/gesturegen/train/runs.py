@@ -12,6 +12,7 @@ import torch
 from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
+from gesturegen.train.options import RECIPES, TEMPLATE_KIND  # noqa: F401  (re-exported)
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -19,10 +20,6 @@ RUN_VERSION = 1
 CKPT_FORMAT = "gesturegen-checkpoint"
 BASELINE_KINDS = {"audio2body": build_audio2body, "moglow": build_moglow}  # model.kind -> builder
 CKPT_RE = re.compile(r"^step_(\d{7,})\.pt$")
-RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body", "moglow")
-# How each recipe conditions the generator: runtime template kind and generator input kind.
-TEMPLATE_KIND = {"vae": "vae", "regression": "none", "sdt-bp": "bp", "sdt-vae": "vae",
-                 "frame-bp": "frame-bp", "s2g": "none", "audio2body": "none", "moglow": "none"}
 
 
 def config_path(run_dir) -> str:

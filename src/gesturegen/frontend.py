@@ -1,0 +1,90 @@
+"""The one audio front end: sample rate, frame rate, clip sizes and the numpy mel spectrogram
+the generators were trained on (torchaudio's MelSpectrogram); bundles are checked against it."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+SAMPLE_RATE = 16000  # Hz, what the generator was trained on
+FPS = 15  # pose frames per second
+N_FFT = 512  # samples per FFT (32 ms)
+WIN_LENGTH = 400  # samples in the Hann window (25 ms), zero-padded to N_FFT
+HOP_LENGTH = 160  # samples between mel frames (10 ms)
+F_MIN = 55.0  # Hz, lowest mel filter edge
+F_MAX = 7500.0  # Hz, highest mel filter edge
+N_MELS = 80  # mel bands
+CLIP_FRAMES = 64  # pose frames in one training clip (4.27 s)
+CLIP_SAMPLES = 68267  # audio samples in one SDT pack clip (64 / 15 s at 16 kHz, rounded up)
+# The reference crops/pads every clip's audio to parse_audio_length(68267): a whole number
+# of pose frames' worth of samples, int(64 * 16000 / 15).
+CLIP_AUDIO = CLIP_FRAMES * SAMPLE_RATE // FPS  # 68266 samples
+MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+
+
+def num_frames(n_samples: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> int:
+    """Pose frames for n_samples of audio: floor(n * fps / sr), in integers (no float error)."""
+    return int(n_samples) * int(fps) // int(sample_rate)
+
+
+def _hz_to_mel(f):
+    return 2595.0 * np.log10(1.0 + np.asarray(f, dtype=np.float64) / 700.0)  # HTK
+
+
+def _mel_to_hz(m):
+    return 700.0 * (10.0 ** (np.asarray(m, dtype=np.float64) / 2595.0) - 1.0)
+
+
+@lru_cache(maxsize=4)
+def mel_filterbank(sample_rate: int = SAMPLE_RATE, n_fft: int = N_FFT, n_mels: int = N_MELS,
+                   f_min: float = F_MIN, f_max: float = F_MAX) -> np.ndarray:
+    """(n_mels, n_fft//2+1) triangular HTK filters, unnormalised, as torchaudio's melscale_fbanks."""
+    all_freqs = np.linspace(0.0, sample_rate // 2, n_fft // 2 + 1)
+    f_pts = _mel_to_hz(np.linspace(_hz_to_mel(f_min), _hz_to_mel(f_max), n_mels + 2))
+    f_diff = np.diff(f_pts)
+    slopes = f_pts[None, :] - all_freqs[:, None]  # (n_freqs, n_mels + 2)
+    down = -slopes[:, :-2] / f_diff[:-1]
+    up = slopes[:, 2:] / f_diff[1:]
+    fb = np.maximum(0.0, np.minimum(down, up))
+    fb.setflags(write=False)  # cached and shared: keep callers from editing it
+    return fb.T
+
+
+@lru_cache(maxsize=1)
+def _fb32() -> np.ndarray:
+    return np.ascontiguousarray(mel_filterbank(), dtype=np.float32)
+
+
+@lru_cache(maxsize=1)
+def _window() -> np.ndarray:
+    """Periodic Hann of WIN_LENGTH zero-padded, centred, to N_FFT (what torch.stft does)."""
+    n = np.arange(WIN_LENGTH)
+    hann = 0.5 - 0.5 * np.cos(2.0 * np.pi * n / WIN_LENGTH)
+    win = np.zeros(N_FFT, dtype=np.float32)
+    left = (N_FFT - WIN_LENGTH) // 2
+    win[left:left + WIN_LENGTH] = hann
+    win.setflags(write=False)
+    return win
+
+
+def mel_spectrogram(wave) -> np.ndarray:
+    """Power mel (N_MELS, n // HOP_LENGTH + 1) float32, equal to torchaudio's MelSpectrogram.
+
+    Centred frames with reflect padding of N_FFT // 2 on each side. torch refuses input of
+    n <= 256 samples (the pad must be shorter than the input); here numpy's reflect pad
+    repeats the reflection instead, so short input still gives n // 160 + 1 frames. Real
+    inputs are at least MIN_SAMPLES long (validate_wave), where both agree exactly.
+    """
+    wave = np.asarray(wave, dtype=np.float32)
+    if wave.ndim != 1 or wave.size == 0:
+        raise ValueError(f"mel_spectrogram: expected a non-empty 1-D wave, got shape {wave.shape}")
+    pad = N_FFT // 2
+    padded = np.pad(wave, pad, mode="reflect")
+    n_out = wave.size // HOP_LENGTH + 1
+    frames = np.lib.stride_tricks.sliding_window_view(padded, N_FFT)[::HOP_LENGTH][:n_out]
+    # float32 throughout (numpy >= 2 has a float32 FFT): ~2x faster than float64, and still
+    # within ~1e-6 of a float64 reference, far inside torchaudio's own float32 error.
+    spec = np.fft.rfft(frames * _window(), axis=-1)
+    power = spec.real ** 2 + spec.imag ** 2  # (T, N_FFT // 2 + 1)
+    return np.ascontiguousarray(_fb32() @ power.T, dtype=np.float32)

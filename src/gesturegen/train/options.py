@@ -1,0 +1,108 @@
+"""Training options without torch: recipes, presets, norms, defaults, recipe -> template kind,
+the TrainOptions dataclass and its checks (the CLI imports these; the rest of train needs torch)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body", "moglow")
+# How each recipe conditions the generator: runtime template kind and generator input kind.
+TEMPLATE_KIND = {"vae": "vae", "regression": "none", "sdt-bp": "bp", "sdt-vae": "vae",
+                 "frame-bp": "frame-bp", "s2g": "none", "audio2body": "none", "moglow": "none"}
+# Width multipliers over the paper-size channel counts (models.Preset); topology is unchanged.
+PRESET_WIDTHS = {"sdt": 1.0,  # the paper: 7,075,122 / 3,164,018 parameters
+                 "small": 0.25,  # trains on 2 CPU cores
+                 "tiny": 0.0625}  # tests
+PRESET_NAMES = tuple(PRESET_WIDTHS)
+NORMS = ("BN", "IN", "IN*")
+LAMBDA_GAN = 0.1  # reference VOICE2POSE.POSE_DISCRIMINATOR.LAMBDA_GAN of the s2g config
+DEFAULT_EPOCHS = 100  # reference TRAIN.NUM_EPOCHS
+DEFAULT_LR = 1e-4  # reference TRAIN.LR (Adam, no weight decay)
+RECIPE_LR = {"audio2body": 1e-3,  # Audio2BodyDynamics --lr
+             "moglow": 1.5e-3}  # StyleGestures' Adam LR (peak, after the warm-up)
+GAN_RECIPES = ("regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g")  # take --motion-gan
+DEFAULT_BATCH = 32  # reference TRAIN.BATCH_SIZE (global, split over processes)
+KEEP_CHECKPOINTS = 5  # step files kept besides last.pt (0 keeps all)
+
+
+@dataclass
+class TrainOptions:
+    """Everything `gesturegen train` takes; None means "the recipe's / the run's default"."""
+
+    recipe: str | None = None
+    data: str | None = None
+    out: str | None = None
+    preset: str = "sdt"
+    epochs: int | None = None
+    steps: int | None = None
+    batch_size: int = DEFAULT_BATCH
+    lr: float | None = None  # None: the recipe's (RECIPE_LR, else DEFAULT_LR)
+    template_lr_scale: float = 1.0  # reference CLIP_CODE.LR_SCALING
+    lr_schedule: str = "multistep"  # 'multistep' (reference MultiStepLR) | 'none'
+    device: str = "auto"
+    seed: int = 0
+    norm: str | None = None  # IN* for generators, BN for the VAE
+    hierarchical: bool = True
+    template_dim: int = 32
+    vae: str | None = None
+    motion_gan: float | None = None  # S2G motion discriminator weight; None: s2g 0.1, else 0
+    resume: str | None = None
+    precision: str = "fp32"
+    checkpoint_every: int | None = None  # steps; None = every epoch
+    keep_checkpoints: int = KEEP_CHECKPOINTS
+    threads: int | None = None  # torch intra-op threads (None: torch's default)
+    quiet: bool = False
+    stop_after: int | None = None  # stop (as if interrupted) after this many steps
+    motion_loss: float = 0.0  # weight of the velocity + acceleration L1 (0: the paper's loss)
+
+
+def recipe_defaults(o: TrainOptions) -> TrainOptions:
+    """Fill the options a recipe decides (None = "the recipe's"); s2g is global-pose."""
+    if o.lr is None:
+        o.lr = RECIPE_LR.get(o.recipe, DEFAULT_LR)
+    if o.motion_gan is None:
+        o.motion_gan = LAMBDA_GAN if o.recipe == "s2g" else 0.0
+    if o.recipe == "s2g":
+        o.hierarchical = False  # the reference's voice2pose_s2g.yaml: HIERARCHICAL_POSE False
+    return o
+
+
+def check_options(o: TrainOptions) -> None:
+    """Raise ValueError for any option that cannot work, before anything is written."""
+    if o.recipe not in RECIPES:
+        raise ValueError(f"unknown recipe {o.recipe!r}; choose one of {', '.join(RECIPES)}")
+    if o.preset not in PRESET_NAMES:
+        raise ValueError(f"unknown preset {o.preset!r}; choose one of {', '.join(PRESET_NAMES)}")
+    if o.norm is not None and o.norm not in NORMS:
+        raise ValueError(f"unknown norm {o.norm!r}; choose one of {', '.join(NORMS)}")
+    if o.epochs is not None and o.steps is not None:
+        raise ValueError("give --epochs or --steps, not both")
+    for name in ("epochs", "steps", "checkpoint_every", "stop_after"):
+        value = getattr(o, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if o.batch_size < 1 or o.template_dim < 1 or not o.lr > 0 or not o.template_lr_scale > 0:
+        raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
+    if not o.motion_loss >= 0:
+        raise ValueError(f"--motion-loss must be 0 or more, got {o.motion_loss}")
+    if o.precision not in ("fp32", "bf16"):
+        raise ValueError(f"unknown precision {o.precision!r}; use fp32 or bf16")
+    if o.lr_schedule not in ("multistep", "none"):
+        raise ValueError(f"unknown LR schedule {o.lr_schedule!r}; use multistep or none")
+    if o.motion_gan is not None and o.motion_gan < 0:
+        raise ValueError(f"--motion-gan must be 0 (off) or a positive weight, got {o.motion_gan}")
+    if o.motion_gan and o.recipe not in GAN_RECIPES:
+        raise ValueError(f"--motion-gan goes with the SDT generator recipes "
+                         f"({', '.join(GAN_RECIPES)}), not {o.recipe}")
+    if o.recipe == "sdt-vae" and not o.vae:
+        raise ValueError("recipe sdt-vae needs --vae RUN, a run of `--recipe vae`")
+    if o.norm is not None and o.recipe in ("audio2body", "moglow"):
+        raise ValueError(f"--norm does not apply to {o.recipe} (an LSTM model without norms)")
+    if o.vae and o.recipe != "sdt-vae":
+        raise ValueError(f"--vae only goes with --recipe sdt-vae, not {o.recipe}")
+    if not o.data:
+        raise ValueError("give --data DIR/<speaker>, a speaker folder in the SDT layout")
+    if not os.path.isfile(os.path.join(o.data, "processed_137.csv")):
+        raise ValueError(f"{o.data}: no processed_137.csv; give a speaker folder in the SDT "
+                         "layout (e.g. one `gesturegen dataset synth` wrote)")
