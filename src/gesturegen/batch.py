@@ -9,6 +9,13 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gesturegen.audio import read_wave
+from gesturegen.cluster import require_ray, run_on_cluster
+from gesturegen.config import CONFIG_FILE, ModelConfig
+from gesturegen.render import render_video
+from gesturegen.resume import output_state, remove_stale_temporaries
+from gesturegen.runtime import load_model, resolve_model_dir
+from gesturegen.writers import write_keypoints
 from gesturegen.pool import Interrupted, Pool, signals_raise
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif", ".opus")
@@ -119,14 +126,10 @@ def write_output(path, keypoints, meta: dict, audio=None) -> None:
     `audio` (path or 16 kHz wave) is muxed into an MP4."""
     path = Path(path)
     if path.suffix.lower() == ".mp4":
-        from gesturegen.render import render_video
-
         canvas = (int(meta["canvas"]["width"]), int(meta["canvas"]["height"]))
         render_video(keypoints, path, fps=float(meta.get("fps", 15.0)), audio=audio,
                      size=canvas, canvas=canvas)
     else:
-        from gesturegen.writers import write_keypoints
-
         write_keypoints(path, keypoints, meta)
 
 
@@ -162,9 +165,6 @@ def _one(task: tuple) -> str | None:
         if _key(src) != src.encode("utf-8", "replace"):
             raise ValueError("the file name is not valid UTF-8, which the audio reader "
                              "needs; rename the file")
-        from gesturegen.audio import read_wave
-        from gesturegen.runtime import load_model
-
         model = load_model(model_dir, threads=1)  # one intra-op thread per job, cached
         wave, name = read_wave(src)
         keypoints, meta = model.synthesize(wave, seed=seed, size=size)
@@ -176,8 +176,6 @@ def _one(task: tuple) -> str | None:
 
 
 def _tasks(in_dir, out_dir, model_dir, fmt, overwrite, pattern, seed, size, result):
-    from gesturegen.resume import output_state
-
     plan, refused = plan_outputs(find_audio(in_dir, pattern), out_dir, fmt)
     result.failed += [(display(rel), msg) for rel, msg in refused]
     tasks = []
@@ -235,16 +233,10 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
     SIGTERM stop the run (workers too, their temporaries removed) and set `interrupted`.
     `cluster` ('local' or a Ray address) runs the files on a Ray cluster (gesturegen.cluster).
     """
-    from gesturegen.config import CONFIG_FILE, ModelConfig
-    from gesturegen.runtime import resolve_model_dir
-    from gesturegen.resume import remove_stale_temporaries
-
     model_dir = str(resolve_model_dir(model))
     ModelConfig.load(Path(model_dir) / CONFIG_FILE)  # fail early, before any worker starts
     if cluster:
-        from gesturegen.cluster import require_ray  # optional extra: say so before any work
-
-        require_ray()
+        require_ray()  # the optional extra: say so before any work
     _check_folders(in_dir, out_dir)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     result = BatchResult()
@@ -279,9 +271,7 @@ def _collect(tasks, jobs, progress, result, cluster=None, out_dir=None) -> None:
 
 def _execute(tasks, jobs: int, cluster=None, out_dir=None):
     if cluster and tasks:
-        from gesturegen.cluster import run_on_cluster  # optional extra, imports ray
-
-        yield from run_on_cluster(tasks, cluster, jobs, out_dir)
+        yield from run_on_cluster(tasks, cluster, jobs, out_dir, _one)
         return
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:

@@ -7,8 +7,8 @@ import logging
 import os
 from pathlib import Path
 
-from gesturegen.batch import _one
 from gesturegen.resume import remove_stale_temporaries
+from gesturegen.runtime import load_model
 
 LOCAL = "local"  # --cluster value that starts a cluster on this machine
 LOCAL_STARTS = 2  # Ray gives its daemons a fixed 30 s to come up; a busy machine may need two
@@ -30,20 +30,20 @@ def require_ray():
 
 class FileWorker:
     """One worker process: holds the loaded model (one onnxruntime session, one thread) and
-    runs the local batch's per-file function on each task it is given."""
+    runs the local batch's per-file function `work` (given by the batch, so this module never
+    imports it back) on each task it is given."""
 
-    def __init__(self, model_dir: str):
+    def __init__(self, model_dir: str, work):
         # Ray gives a one-CPU actor OMP_NUM_THREADS=1 already; keep it so outside Ray too.
         os.environ.setdefault("OMP_NUM_THREADS", "1")
+        self.work = work
         try:
-            from gesturegen.runtime import load_model
-
-            load_model(model_dir, threads=1)  # the cache _one reads: loaded once per worker
+            load_model(model_dir, threads=1)  # the cache `work` reads: loaded once per worker
         except Exception:  # noqa: BLE001 - each file then reports the error as its failure
             pass
 
     def run(self, task: tuple) -> str | None:
-        return _one(task)
+        return self.work(task)
 
 
 def _connect(ray, address: str, jobs: int) -> bool:
@@ -77,17 +77,18 @@ def _absolute(task: tuple) -> tuple:
             str(Path(dst).absolute()), *rest)
 
 
-def run_on_cluster(tasks, address: str, jobs: int, out_dir):
+def run_on_cluster(tasks, address: str, jobs: int, out_dir, work):
     """Yield (key, outcome) for each batch task as its worker finishes it, in completion order.
 
     `jobs` > 1 caps the workers (and sizes a local cluster); otherwise every CPU the cluster
     has gets one. Each worker holds one task at a time, so stopping loses little work; a
     worker that dies fails only its file. On any exit the workers are killed and what they
-    left half-written in out_dir removed (the batch holds out_dir's lock throughout)."""
+    left half-written in out_dir removed (the batch holds out_dir's lock throughout).
+    `work(task) -> error message or None` is the batch's per-file function."""
     ray = require_ray()
     todo = collections.deque(_absolute(t) for t in tasks)
     connected = _connect(ray, address, jobs)
-    pool = _Workers(ray, todo[0][0] if todo else "", jobs)
+    pool = _Workers(ray, todo[0][0] if todo else "", jobs, work)
     try:
         while todo or pool.held:
             pool.feed(todo)
@@ -105,8 +106,8 @@ def run_on_cluster(tasks, address: str, jobs: int, out_dir):
 class _Workers:
     """The actors, and which task each one is on."""
 
-    def __init__(self, ray, model_dir: str, jobs: int):
-        self.ray = ray
+    def __init__(self, ray, model_dir: str, jobs: int, work):
+        self.ray, self.work = ray, work
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.size = max(1, min(jobs, cpus) if jobs > 1 else cpus)
         self.actor_class = ray.remote(num_cpus=1)(FileWorker)
@@ -116,7 +117,7 @@ class _Workers:
         self.deaths = 0
 
     def _start(self):
-        return self.actor_class.remote(self.model_dir)
+        return self.actor_class.remote(self.model_dir, self.work)
 
     def feed(self, todo) -> None:
         while todo and self.idle:
