@@ -213,7 +213,7 @@ def test_odd_sample_rate_gives_floor_frames(tmp_path):
 
 
 def test_mp4_into_a_folder_starting_with_dash(tmp_path, monkeypatch):
-    from gesturegen.batch import write_output
+    from gesturegen.writers import write_output
 
     monkeypatch.chdir(tmp_path)
     kp = np.zeros((4, 137, 3), np.float32)

@@ -14,9 +14,7 @@ import os
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "load_model", "save", "OUTPUT_SUFFIXES"]
-
-OUTPUT_SUFFIXES = (".json", ".npz", ".mp4", "")  # "" = an OpenPose folder; "-" = JSON on stdout
+__all__ = ["__version__", "load_model", "save"]
 
 
 def load_model(name_or_dir="default", threads: int | None = None):
@@ -35,24 +33,12 @@ def save(path, keypoints, meta: dict | None = None, audio=None, progress: bool =
     (gesturegen JSON on standard output, returns None). The MP4 is drawn on the meta's canvas.
     Writes are atomic: an interrupted save leaves no half-written file.
     """
-    from pathlib import Path
-
     if os.fspath(path) == "-":
         _json_to_stdout(keypoints, meta)
         return None
-    path = Path(path)
-    if path.suffix.lower() == ".mp4":
-        from gesturegen.render import DEFAULT_SIZE, render_video  # cv2: only for video
+    from gesturegen.writers import write_output  # lazily: `import gesturegen` stays light
 
-        canvas = (meta or {}).get("canvas") or {}
-        size = (int(canvas.get("width", DEFAULT_SIZE[0])), int(canvas.get("height",
-                                                                          DEFAULT_SIZE[1])))
-        return render_video(keypoints, path, fps=float((meta or {}).get("fps", 15.0)),
-                            audio=audio, size=size, canvas=size, progress=progress)
-    from gesturegen.writers import write_keypoints
-
-    write_keypoints(path, keypoints, meta)
-    return path
+    return write_output(path, keypoints, meta, audio=audio, progress=progress)
 
 
 def _json_to_stdout(keypoints, meta) -> None:

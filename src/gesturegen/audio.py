@@ -17,6 +17,9 @@ from gesturegen.frontend import (CLIP_FRAMES, CLIP_SAMPLES, F_MAX, F_MIN, FPS,  
                                  mel_filterbank, mel_spectrogram, num_frames)
 
 FFMPEG_BLOCK = 1 << 16  # bytes read from ffmpeg at a time (1 s of 16 kHz float32)
+# Suffixes a folder walk takes as audio (batch, `dataset synth --audio DIR`); anything else
+# ffmpeg decodes is taken when named.
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif", ".opus")
 STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays in memory once
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
 MAX_AMPLITUDE = 1e3  # |sample| above this is not speech and overflows the float32 mel

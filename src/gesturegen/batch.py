@@ -9,22 +9,20 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gesturegen.audio import read_wave
+from gesturegen.audio import AUDIO_SUFFIXES, read_wave
 from gesturegen.cluster import require_ray, run_on_cluster
 from gesturegen.config import CONFIG_FILE, ModelConfig
-from gesturegen.render import render_video
+from gesturegen.formats import FORMAT_SUFFIX
+from gesturegen.pool import Interrupted, Pool, signals_raise
 from gesturegen.resume import output_state, remove_stale_temporaries
 from gesturegen.runtime import load_model, resolve_model_dir
-from gesturegen.writers import write_keypoints
-from gesturegen.pool import Interrupted, Pool, signals_raise
+from gesturegen.writers import write_output
 
-AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif", ".opus")
-FORMAT_SUFFIX = {"json": ".json", "npz": ".npz", "mp4": ".mp4", "openpose": ""}
 SEED_MODULUS = 2 ** 31  # per-file seeds stay within what every RNG takes
 LOCK_FILE = ".gesturegen-batch.lock"  # in OUT_DIR while a batch writes there
 
-__all__ = ["find_audio", "file_seed", "output_path", "plan_outputs", "write_output",
-           "run_batch", "BatchResult", "Interrupted"]
+__all__ = ["find_audio", "file_seed", "output_path", "plan_outputs", "run_batch", "BatchResult",
+           "Interrupted"]
 
 
 def _hidden(rel: Path) -> bool:
@@ -112,25 +110,6 @@ def plan_outputs(rels, out_dir, fmt: str) -> tuple[dict, list]:
                             f"rename one of them") for r in rels_]
     bad = {r for r, _ in refused}
     return {r: p for r, p in plan.items() if r not in bad}, refused
-
-
-def numbered_path(path, k: int) -> Path:
-    """`<stem>_<k><ext>` beside path, for --num-samples."""
-    path = Path(path)
-    return path.with_name(f"{path.stem}_{k}{path.suffix}")
-
-
-def write_output(path, keypoints, meta: dict, audio=None) -> None:
-    """Write keypoints in the format `path` names (.json, .npz, .mp4, or a folder), atomically.
-
-    `audio` (path or 16 kHz wave) is muxed into an MP4."""
-    path = Path(path)
-    if path.suffix.lower() == ".mp4":
-        canvas = (int(meta["canvas"]["width"]), int(meta["canvas"]["height"]))
-        render_video(keypoints, path, fps=float(meta.get("fps", 15.0)), audio=audio,
-                     size=canvas, canvas=canvas)
-    else:
-        write_keypoints(path, keypoints, meta)
 
 
 @dataclass

@@ -9,7 +9,7 @@ import zipfile
 from pathlib import Path
 
 from gesturegen.files import TEMP_NAME
-from gesturegen.writers import JSON_FORMAT, looks_like_openpose_folder
+from gesturegen.formats import JSON_FORMAT, looks_like_openpose_folder
 
 __all__ = ["remove_stale_temporaries", "output_state"]
 

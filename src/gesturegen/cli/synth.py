@@ -29,7 +29,7 @@ def _template_options(seed, template, template_mix, template_from, num_samples) 
 
 def _plan(sources, output, fmt) -> list[tuple[str, object]]:
     """(AUDIO, target) pairs; a target is a Path or "-" (JSON on standard output)."""
-    from gesturegen.batch import FORMAT_SUFFIX
+    from gesturegen.formats import FORMAT_SUFFIX  # lazily, as every command: --help stays fast
 
     suffix = FORMAT_SUFFIX[fmt or "json"]
     if len(sources) > 1:
@@ -62,8 +62,7 @@ def _plan(sources, output, fmt) -> list[tuple[str, object]]:
 
 def _check_target(src: str, target, num_samples: int) -> list:
     """Every output path of one AUDIO, checked before any work; refuses to replace the input."""
-    from gesturegen import OUTPUT_SUFFIXES
-    from gesturegen.batch import numbered_path
+    from gesturegen.formats import OUTPUT_SUFFIXES, numbered_path  # lazily, as above
 
     if target == "-":
         if num_samples > 1:

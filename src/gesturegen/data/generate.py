@@ -9,8 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, load_audio
 from gesturegen.data import sdt
+from gesturegen.data.augment import augment, describe
+from gesturegen.data.features import analyse
+from gesturegen.data.report import stats_with_report
+from gesturegen.data.stats import write_stats
 from gesturegen.data.babble import babble
 from gesturegen.data.speakers import GENERIC, get_preset
 from gesturegen.data.synthetic import STYLE_COLUMNS, sample_style, simulate_clip
@@ -18,7 +22,6 @@ from gesturegen.files import atomic_path
 
 CLIPS_PER_TASK = 8  # clips a worker makes per task; also clips per espeak voice session
 SPLIT_OF_DIGIT = ["train"] * 8 + ["dev", "test"]  # clip k goes to SPLIT_OF_DIGIT[k % 10]
-AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif")
 STYLES_NAME = "styles.csv"
 INFO_NAME = "dataset.json"
 MIN_SPEECH = 0.3  # a clip cut from a user's file needs speech in this share of its frames
@@ -47,8 +50,6 @@ def _heard(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
     """Clip k as the model hears it (augmented, as if recorded, when asked) and what was done."""
     if not job.get("augment"):
         return wave, ""
-    from gesturegen.data.augment import augment, describe
-
     rng = np.random.default_rng(np.random.SeedSequence([job["seed"], k, 2]))  # not jobs-bound
     heard, info = augment(wave, rng)
     return heard, describe(info)
@@ -90,13 +91,10 @@ def _make_task(job: dict) -> list[dict]:
 def folder_waves(folder, clips: int) -> tuple[list[np.ndarray], list[str]]:
     """Cut the speech files of a folder (sorted by name) into consecutive 64-frame clips;
     returns the clips and the file (relative to the folder) each came from."""
-    from gesturegen.audio import load_audio
-    from gesturegen.data.features import analyse
-
     folder = Path(folder)
-    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_EXTENSIONS)
+    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_SUFFIXES)
     if not files:
-        raise ValueError(f"{folder}: no audio files ({', '.join(AUDIO_EXTENSIONS)}) in the folder")
+        raise ValueError(f"{folder}: no audio files ({', '.join(AUDIO_SUFFIXES)}) in the folder")
     waves, sources = [], []
     for path in files:
         wave = load_audio(path)
@@ -198,9 +196,6 @@ def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
 
 def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool = True) -> dict:
     """Write processed_137.csv (+ styles.csv), dataset.json and stats.json; a summary."""
-    from gesturegen.data.report import stats_with_report
-    from gesturegen.data.stats import write_stats
-
     extra = [c for c in ("language", "voice", "augment") if rows and c in rows[0]]
     sdt.write_rows(speaker_dir, rows, sdt.CSV_COLUMNS + extra)
     if styles:
