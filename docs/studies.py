@@ -78,7 +78,8 @@ def export(args):
 
 
 def evaluate(args):
-    from gesturegen import evaluate as ev
+    from gesturegen.eval import evaluate as ev
+    from gesturegen.eval import table
 
     vae = args.extractor or args.work / "bundles" / EXTRACTOR
     for study, names in (("a", STUDY_A), ("b", STUDY_B)):
@@ -92,8 +93,8 @@ def evaluate(args):
         by_name = dict(zip(bundled, res["rows"]))
         res["rows"] = [dict(by_name[n], model=n) if n in by_name else torch_row(args, vae, n)
                        for n in names]
-        ev.write_results(res, path)
-        print(ev.format_table(res), flush=True)
+        table.write_results(res, path)
+        print(table.format_table(res), flush=True)
 
 
 def torch_row(args, vae_bundle, name: str) -> dict:
@@ -102,7 +103,7 @@ def torch_row(args, vae_bundle, name: str) -> dict:
     other row. On the clip-bp run this gives the same numbers as its ONNX bundle."""
     import torch
 
-    from gesturegen import evaluate as ev
+    from gesturegen.eval import evaluate as ev
     from gesturegen import skeleton as sk
     from gesturegen.train import load_run
     from gesturegen.train.data import clip_features
@@ -172,7 +173,7 @@ def probe(args):
 
 def curves(args):
     """Training regression-loss (L1) curves, plain against template-conditioned."""
-    from gesturegen.plots import line_plot
+    from gesturegen.eval.plots import line_plot
 
     series = {}
     for name, label in (("none", "plain regression"), ("clip-bp", "template-BP"),

@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,11 +13,13 @@ import pytest
 from click.testing import CliRunner
 
 import gesturegen
-from gesturegen import evaluate as ev
-from gesturegen import plots
+from gesturegen.eval import evaluate as ev
+from gesturegen.eval import table
+from gesturegen.eval import plots
 from gesturegen import realism
 from gesturegen import skeleton as sk
 from gesturegen.cli import main
+from gesturegen.config import ModelConfig
 
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
@@ -168,8 +171,10 @@ class PerfectModel:
     """Stands in for a runtime Model: returns the ground truth of the clip whose audio it gets,
     at its own scale (stored x model scale) with the neck at a fixed anchor."""
 
-    def __init__(self, scale):
+    def __init__(self, scale, folder):
         self.scale = scale
+        self.config = ModelConfig.load(Path(folder) / "model.json")  # what evaluate reads
+        self.templates = None
         self.by_audio = {clip_audio(i).tobytes(): gt_clip(i) for i in range(N_CLIPS)}
 
     def synthesize(self, wave, seed=None, template=None, **_):
@@ -190,7 +195,7 @@ def world(tmp_path_factory):
 
 def test_a_model_that_returns_the_ground_truth_scores_zero(world, monkeypatch):
     pytest.importorskip("gesturegen.data.sdt")
-    monkeypatch.setattr(gesturegen, "load_model", lambda *_a, **_k: PerfectModel(2.0))
+    monkeypatch.setattr(ev, "load_model", lambda folder, *_a, **_k: PerfectModel(2.0, folder))
     res = ev.evaluate([str(world["vae"])], world["speaker"], samples=2)
     row = res["rows"][0]
     assert row["l2"] == pytest.approx(0.0, abs=1e-3)  # neck anchor and scale 2.0 vs 1.5 undone
@@ -305,16 +310,16 @@ def test_result_files_write_nan_as_null(tmp_path):
            "settings": {"samples": 1, "template_mode": "train"},
            "ground_truth": {"l2": 0.0, "bc": float("nan")},
            "rows": [{"model": "m", "l2": 1.25, "bc": float("nan"), "codes": np.zeros(3)}]}
-    j, c = ev.write_results(res, tmp_path / "r.json")
+    j, c = table.write_results(res, tmp_path / "r.json")
     doc = json.loads(j.read_text())
     assert doc["rows"][0]["bc"] is None and "codes" not in doc["rows"][0]
-    assert "FTD extractor: none" in ev.format_table(res)
+    assert "FTD extractor: none" in table.format_table(res)
     assert list(csv.DictReader(c.open()))[0]["l2"] == "1.25"
 
 
 def test_cli_modules_never_import_torch():
     code = ("import sys; sys.modules['torch'] = None; import gesturegen.cli.evaluate, "
-            "gesturegen.evaluate, gesturegen.plots, gesturegen.metrics; print('ok')")
+            "gesturegen.eval.evaluate, gesturegen.eval.plots, gesturegen.metrics; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
 

@@ -166,3 +166,21 @@ def test_export_refuses_a_vae_that_sees_poses_differently(tmp_path):
     res = CliRunner().invoke(main, ["export", str(gen_run), "--vae", str(vae_run), "-o", str(out)])
     assert res.exit_code == 1 and "another form" in res.output
     assert not out.exists()
+
+
+def test_evaluate_exports_a_run_folder_first(tmp_path):
+    """`gesturegen evaluate --model RUN` exports the run to a bundle first (as `export` does);
+    the eval package itself takes bundles only."""
+    from gesturegen.eval import evaluate as ev
+    from test_evaluate import make_speaker
+
+    run = _run(tmp_path)
+    speaker = make_speaker(tmp_path / "data")
+    with pytest.raises(ValueError, match="a training run, not a model bundle"):
+        ev.resolve_bundle(run)
+    out = tmp_path / "results.json"
+    res = CliRunner().invoke(main, ["--quiet", "evaluate", "--model", str(run), "--data",
+                                    str(speaker), "--samples", "1", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["spec"] == str(run) and row["model"] == run.name and row["template_kind"] == "bp"

@@ -4,7 +4,7 @@ runtime does, and the mismatched-audio BC really mismatches."""
 import numpy as np
 import pytest
 
-from gesturegen import evaluate as ev
+from gesturegen.eval import evaluate as ev
 from gesturegen import metrics as M
 from gesturegen import skeleton as sk
 from gesturegen.runtime import load_model

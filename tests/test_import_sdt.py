@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 
 from gesturegen import audio  # noqa: E402
 from gesturegen.cli import main  # noqa: E402
-from gesturegen.evaluate import _pick_extractor  # noqa: E402
+from gesturegen.eval.evaluate import pick_extractor  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
 from gesturegen.train import build_generator, build_template_vae  # noqa: E402
 from gesturegen.train.import_sdt import (generator_from_state, load_state_dict,  # noqa: E402
@@ -114,7 +114,7 @@ def test_import_bp_bundle_matches_torch(tmp_path):
     assert (out / "ftd_encoder.onnx").is_file() and "ftd_encoder.onnx" in cfg.files
     assert cfg.export["ftd_encoder"]["code_dim"] == DIM
     assert cfg.export["ftd_encoder"]["parity_max_abs_diff"] <= 1e-4
-    extractor = _pick_extractor([out], None, str(tmp_path))
+    extractor = pick_extractor([out])
     assert extractor.info["file"] == "ftd_encoder.onnx"
     codes_mu, codes_lv = extractor.encode(np.random.default_rng(1).normal(0, 30, (3, 64, 121, 2)))
     assert codes_mu.shape == codes_lv.shape == (3, DIM) and np.isfinite(codes_mu).all()

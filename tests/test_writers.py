@@ -288,3 +288,10 @@ def test_read_empty_or_broken_folder(tmp_path):
     (broken / "b_000000000000_keypoints.json").write_text('{"version": 1.3}')
     with pytest.raises(ValueError, match="b_000000000000_keypoints.json"):
         read_keypoints(broken)
+
+
+def test_the_cli_format_choices_are_the_registry_formats():
+    from gesturegen.cli.options import FORMATS
+    from gesturegen.formats import FORMAT_SUFFIX
+
+    assert sorted(FORMATS) == sorted(FORMAT_SUFFIX)

@@ -13,11 +13,11 @@ from gesturegen import __version__
 # Subcommands load on first use, so `gesturegen synth` never pays for training imports.
 COMMANDS = {
     "synth": "gesturegen.cli.synth:synth",
-    "batch": "gesturegen.cli.synth:batch",
+    "batch": "gesturegen.cli.batch:batch",
     "render": "gesturegen.cli.render:render",
     "analyze": "gesturegen.cli.analyze:analyze",
     "pose": "gesturegen.cli.pose:pose",
-    "info": "gesturegen.cli.synth:info",
+    "info": "gesturegen.cli.info:info",
     "dataset": "gesturegen.cli.dataset:dataset",
     "train": "gesturegen.cli.train:train",
     "evaluate": "gesturegen.cli.evaluate:evaluate",
@@ -72,9 +72,5 @@ def main(ctx, verbose, quiet):
     ctx.obj = {"verbose": verbose, "quiet": quiet}
 
 
-def run(argv=None):  # pragma: no cover - thin wrapper for `python -m gesturegen`
-    main.main(args=argv, prog_name="gesturegen")
-
-
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run())
+    sys.exit(main(prog_name="gesturegen"))

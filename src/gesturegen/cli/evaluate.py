@@ -2,11 +2,38 @@
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
+from pathlib import Path
+
 import click
 
-from gesturegen.evaluate import DEFAULT_MAX_CLIPS, DEFAULT_SAMPLES, TEMPLATE_MODES
+from gesturegen.cli.export import train_module
+from gesturegen.config import CONFIG_FILE
+from gesturegen.eval.evaluate import DEFAULT_MAX_CLIPS, DEFAULT_SAMPLES, TEMPLATE_MODES
+from gesturegen.train.options import RUN_CONFIG
 
 SPLITS = ["train", "dev", "val", "test"]
+
+
+def _as_bundle(spec, workdir: str):
+    """`spec` itself, or for a training run folder the bundle it is exported to under
+    `workdir` first (as `gesturegen export` does; needs the train extra)."""
+    if spec is None:
+        return None
+    path = Path(spec)
+    if (path / CONFIG_FILE).is_file() or not (path / RUN_CONFIG).is_file():
+        return spec
+    export = train_module("gesturegen.train.export", f"{spec}: evaluating a training run")
+    out = Path(workdir) / path.name
+    export.export_run(path, out)
+    return str(out)
+
+
+@contextlib.contextmanager
+def _workdir():
+    with tempfile.TemporaryDirectory(prefix="gg-eval-") as work:
+        yield work
 
 
 @click.command()
@@ -35,13 +62,16 @@ SPLITS = ["train", "dev", "val", "test"]
 @click.pass_context
 def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mode, seed, output):
     """Score models on a speaker's clips: L2, E_lip, FTD (paper), BC, L1div, diversity, jitter."""
-    from gesturegen.evaluate import evaluate as run_evaluation
-    from gesturegen.evaluate import format_table, write_results
+    from gesturegen.eval.evaluate import evaluate as run_evaluation  # lazily, as every command
+    from gesturegen.eval.table import format_table, write_results
 
     quiet = (ctx.obj or {}).get("quiet", False)
-    result = run_evaluation(list(models), data_dir, split=split, vae=vae, samples=samples,
-                            max_clips=max_clips or None, seed=seed, template_mode=template_mode,
-                            progress=not quiet)
+    with _workdir() as work:
+        bundles = [_as_bundle(m, work) for m in models]
+        result = run_evaluation(bundles, data_dir, split=split, vae=_as_bundle(vae, work),
+                                samples=samples, max_clips=max_clips or None, seed=seed,
+                                template_mode=template_mode, progress=not quiet,
+                                specs=list(models))
     click.echo(format_table(result))
     json_path, csv_path = write_results(result, output)
     if not quiet:
@@ -73,9 +103,16 @@ def templates(ctx, model, plot, data_dir, split, max_clips, decode, directions, 
     """Pictures of a model's template space (the paper's PCA and semantic-symmetry figures)."""
     if plot is None and decode is None:
         raise click.UsageError("give --plot PNG, --decode PNG or both")
-    from gesturegen import plots
+    from gesturegen.eval import plots  # lazily, as every command: --help stays fast
 
     quiet = (ctx.obj or {}).get("quiet", False)
+    with _workdir() as work:
+        _plots(plots, _as_bundle(model, work), plot, data_dir, split, max_clips, decode,
+               directions, _as_bundle(vae, work), seed, quiet)
+
+
+def _plots(plots, model, plot, data_dir, split, max_clips, decode, directions, vae, seed,
+           quiet) -> None:
     if plot is not None:
         out = plots.template_plot(model, plot, data_dir=data_dir, split=split,
                                   max_clips=max_clips or None, vae=vae, seed=seed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import logging
 from pathlib import Path
@@ -17,10 +18,8 @@ TRAIN_EXTRA = ("needs the training extra (torch, onnx): pip install 'gesturegen[
                "https://download.pytorch.org/whl/cpu")
 
 
-def _train_module(name: str, what: str):
+def train_module(name: str, what: str):
     """Import a gesturegen.train module, or say in one line that `what` needs the extra."""
-    import importlib
-
     try:
         return importlib.import_module(name)
     except ModuleNotFoundError as e:
@@ -110,7 +109,7 @@ def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics
     Needs the training extra: pip install 'gesturegen[train]'."""
     _check_bundle_output(output)
     metrics = _read_metrics(metrics_file)
-    export_run = _train_module("gesturegen.train.export", "exporting").export_run
+    export_run = train_module("gesturegen.train.export", "exporting").export_run
     quiet = is_quiet(ctx)
     with _stages(quiet):
         report = export_run(run, output, vae_run=vae_run, quantize=quantize, force=force,
@@ -150,7 +149,7 @@ def import_sdt(ctx, ckpt, speaker, stats_file, vae_ckpt, output, config_file, hi
 
     Needs the training extra: pip install 'gesturegen[train]'."""
     _check_bundle_output(output)
-    run_import = _train_module("gesturegen.train.import_sdt", "converting a checkpoint").import_sdt
+    run_import = train_module("gesturegen.train.import_sdt", "converting a checkpoint").import_sdt
     quiet = is_quiet(ctx)
     with _stages(quiet):
         report = run_import(ckpt, speaker, stats_file, output, vae_ckpt=vae_ckpt,

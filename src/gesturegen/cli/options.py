@@ -8,6 +8,9 @@ import sys
 import click
 
 SIZE_PATTERN = re.compile(r"^(\d+)[xX](\d+)$")  # WIDTHxHEIGHT in pixels
+# --format choices in the order --help lists them (gesturegen.formats.FORMAT_SUFFIX holds
+# their suffixes; a test keeps the two the same set). Literal here: --help imports no numpy.
+FORMATS = ("json", "openpose", "npz", "mp4")
 
 
 def _parse_wh(value: str) -> tuple[int, int]:

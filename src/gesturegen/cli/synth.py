@@ -1,4 +1,4 @@
-"""`gesturegen synth`, `batch` and `info`: speech to keypoints with a bundled or given model."""
+"""`gesturegen synth`: speech to keypoints with a bundled or given model."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from pathlib import Path
 
 import click
 
-from gesturegen.cli.options import is_quiet, parse_size, show_progress, verbosity
+from gesturegen.cli import USER_ERRORS
+from gesturegen.cli.options import FORMATS, is_quiet, parse_size, show_progress, verbosity
 
 PROGRESS_SECONDS = 60  # s of audio above which synth shows a progress bar
-FORMATS = ("json", "openpose", "npz", "mp4")
 
 
 def _template_options(seed, template, template_mix, template_from, num_samples) -> dict:
@@ -126,8 +126,7 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
           num_samples, size, temperature):
     """Make a gesture track for the speech in each AUDIO (any audio or video file ffmpeg
     decodes; - reads standard input)."""
-    from gesturegen.cli import USER_ERRORS
-    from gesturegen.runtime import load_model
+    from gesturegen.runtime import load_model  # lazily, as every command: --help stays fast
     from gesturegen.templates import TemplateError
 
     opts = _template_options(seed, template, template_mix, template_from, num_samples)
@@ -157,7 +156,7 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
 
 def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict,
                temperature=None) -> None:
-    import gesturegen
+    import gesturegen  # lazily, as above
     from gesturegen.audio import read_wave
 
     wave, name = read_wave(src)
@@ -179,80 +178,3 @@ def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict,
             where = "standard output" if target == "-" else target
             verb = "replaced" if existed else "wrote"
             click.echo(f"{verb} {where} ({len(keypoints)} frames)", err=True)
-
-
-@click.command()
-@click.argument("in_dir", type=click.Path(path_type=Path))
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Output folder; subfolders of IN_DIR are mirrored.")
-@click.option("--format", "fmt", type=click.Choice(FORMATS), default="json", show_default=True,
-              help="Output format of every file.")
-@click.option("--model", default="default", show_default=True, metavar="NAME|DIR",
-              help="Model name (see `gesturegen info`) or a model bundle folder.")
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Parallel jobs, one onnxruntime thread each.")
-@click.option("--overwrite", is_flag=True, help="Redo files whose output exists.")
-@click.option("--glob", "pattern", metavar="PATTERN",
-              help="Files to take, e.g. '**/*.wav' [default: all audio files].")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Base seed; each file's seed derives from it and its relative path.")
-@click.option("--size", callback=parse_size, metavar="WxH", help="Output canvas size.")
-@click.option("--cluster", metavar="ADDRESS|local",
-              help="Run on a Ray cluster at ADDRESS, or 'local' to start one here (needs the "
-                   "cluster extra; with --jobs N, N workers, else one per CPU).")
-@verbosity
-@click.pass_context
-def batch(ctx, in_dir, out_dir, fmt, model, jobs, overwrite, pattern, seed, size, cluster):
-    """Make gesture tracks for every audio file under IN_DIR."""
-    from gesturegen.batch import run_batch
-
-    quiet = is_quiet(ctx)
-    result = run_batch(in_dir, out_dir, model=model, fmt=fmt, jobs=jobs, overwrite=overwrite,
-                       pattern=pattern, seed=seed, size=size, progress=not quiet,
-                       cluster=cluster)
-    if not quiet or result.failed or result.interrupted:  # -q hides only good news
-        click.echo(result.summary(), err=True)
-    if result.interrupted:
-        ctx.exit(result.interrupted)  # 130 after SIGINT, 143 after SIGTERM, as shells report
-    if result.failed:
-        ctx.exit(1)
-
-
-def _describe(name: str, cfg, folder: Path) -> str:
-    size = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
-    tpl = (f"{cfg.template_kind} templates, dim {cfg.template_dim}, {cfg.num_templates} learned"
-           if cfg.template_kind != "none" else "no template")
-    weights = "fp32" if cfg.quantize in (None, "none") else cfg.quantize
-    lines = [f"{name}: preset {cfg.preset}, {tpl}, {weights} weights, {size / 1e6:.1f} MB",
-             f"  in {folder}"]
-    if cfg.description:
-        lines.append(f"  {cfg.description}")
-    if cfg.training:
-        lines.append("  training: " + ", ".join(f"{k}={v}" for k, v in cfg.training.items()
-                                                  if not isinstance(v, (dict, list))))
-    if cfg.metrics:
-        lines.append("  metrics: " + ", ".join(
-            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-            for k, v in cfg.metrics.items() if not isinstance(v, (dict, list))))
-    return "\n".join(lines)
-
-
-@click.command()
-@click.argument("model", required=False, metavar="[NAME|DIR]")
-@verbosity
-def info(model):
-    """List the models found (bundled, $GESTUREGEN_MODELS, the user data folder), or
-    describe one model."""
-    from gesturegen.config import CONFIG_FILE, ModelConfig
-    from gesturegen.registry import find_models, model_search_path, resolve_model_dir
-
-    if model:
-        folder = resolve_model_dir(model)
-        click.echo(_describe(model, ModelConfig.load(folder / CONFIG_FILE), folder))
-        return
-    found = find_models()
-    for name, folder in found:
-        click.echo(_describe(name, ModelConfig.load(folder / CONFIG_FILE), folder))
-    searched = os.pathsep.join(str(p) for p in model_search_path())
-    click.echo(f"{len(found)} model(s) found; searched {searched}" if found
-               else f"no models found; searched {searched}")

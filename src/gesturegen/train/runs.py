@@ -12,7 +12,7 @@ import torch
 from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
-from gesturegen.train.options import RECIPES, TEMPLATE_KIND  # noqa: F401  (re-exported)
+from gesturegen.train.options import RECIPES, RUN_CONFIG, TEMPLATE_KIND  # noqa: F401
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -23,7 +23,7 @@ CKPT_RE = re.compile(r"^step_(\d{7,})\.pt$")
 
 
 def config_path(run_dir) -> str:
-    return os.path.join(os.fspath(run_dir), "config.json")
+    return os.path.join(os.fspath(run_dir), RUN_CONFIG)
 
 
 def read_config(run_dir) -> dict:

@@ -8,7 +8,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from gesturegen.config import DECODER_FILE
+from gesturegen.eval import evaluate as ev
 from gesturegen.files import atomic_path
+from gesturegen.render import contact_sheet
+from gesturegen.runtime import load_model
+from gesturegen.skeleton import model_space_to_keypoints
 
 PANEL = (620, 560)  # (width, height) px of one scatter panel
 MARGIN = 60  # px around a panel's plot area (room for the axis labels)
@@ -99,39 +104,34 @@ def template_plot(model, out_png, data_dir=None, split: str = "test", max_clips=
                   seed: int = 0) -> dict:
     """PNG of the template space: learned templates in 2D PCA and, with `data_dir`, the VAE
     encodings of ground-truth and generated test clips in one PCA basis fitted to both."""
-    from gesturegen import evaluate as ev
-
-    with tempfile.TemporaryDirectory(prefix="gg-plot-") as work:
-        bundle = ev.resolve_bundle(model, work)
-        panels, notes = [], []
-        table = bundle / "templates.npy"
-        if table.is_file():
-            rows = np.load(table, allow_pickle=False).astype(np.float64)
-            mean, comps, ratio, _ = pca(rows)
-            panels.append(_panel([(_project(rows, mean, comps), BLUE, "templates")],
-                                 f"learned templates: {bundle.name}", _axis_names(ratio)))
-            notes.append(f"{len(rows)} templates, PC1+PC2 {100 * ratio.sum():.0f}% of variance")
-        if data_dir is not None:
-            img, note = _encodings_panel(bundle, data_dir, split, max_clips, vae, seed, work)
-            panels.append(img)
-            notes.append(note)
-        if not panels:
-            raise ValueError(f"{bundle}: no templates.npy to plot (template kind none?); give "
-                             f"--data to plot encoded clips instead")
-        path = _write_png(out_png, np.concatenate(panels, axis=1))
+    bundle = ev.resolve_bundle(model)
+    panels, notes = [], []
+    learned = load_model(str(bundle)).templates  # the runtime's checked templates.npy
+    if learned is not None:
+        rows = learned.astype(np.float64)
+        mean, comps, ratio, _ = pca(rows)
+        panels.append(_panel([(_project(rows, mean, comps), BLUE, "templates")],
+                             f"learned templates: {bundle.name}", _axis_names(ratio)))
+        notes.append(f"{len(rows)} templates, PC1+PC2 {100 * ratio.sum():.0f}% of variance")
+    if data_dir is not None:
+        img, note = _encodings_panel(bundle, data_dir, split, max_clips, vae, seed)
+        panels.append(img)
+        notes.append(note)
+    if not panels:
+        raise ValueError(f"{bundle}: no templates.npy to plot (template kind none?); give "
+                         f"--data to plot encoded clips instead")
+    path = _write_png(out_png, np.concatenate(panels, axis=1))
     return {"path": str(path), "summary": "; ".join(notes)}
 
 
-def _encodings_panel(bundle, data_dir, split, max_clips, vae, seed, work):
-    from gesturegen import evaluate as ev
-
-    extractor = ev._pick_extractor([bundle], vae, work)
+def _encodings_panel(bundle, data_dir, split, max_clips, vae, seed):
+    extractor = ev.pick_extractor([bundle], vae)
     if extractor is None:
         raise ValueError(f"{bundle}: no template encoder to encode clips with; pass --vae")
     gt, audio, info = ev.load_clips(data_dir, split, max_clips)
     if info["scale_factor"] is None:
-        gt = gt * ev._first_scale([bundle])
-        info["scale_factor"] = ev._first_scale([bundle])
+        gt = gt * ev.first_scale([bundle])
+        info["scale_factor"] = ev.first_scale([bundle])
     pred = ev.generate(bundle, audio, 1, seed, "train", info["scale_factor"])[0]
     mu_gt, mu_gen = extractor.encode(gt)[0], extractor.encode(pred)[0]
     mean, comps, ratio, _ = pca(np.concatenate([mu_gt, mu_gen]))
@@ -161,20 +161,14 @@ def direction_codes(rows, directions: int, dim: int):
 def decode_sheet(model, out_png, directions: int = 3, vae=None) -> dict:
     """Contact sheet of the VAE decoder's gestures for the templates' top PCA directions (+,
     green label) and their opposites (-, orange label): the paper's semantic-symmetry figure."""
-    import gesturegen
-    from gesturegen import evaluate as ev
-    from gesturegen.render import contact_sheet
-    from gesturegen.skeleton import model_space_to_keypoints
-
     with tempfile.TemporaryDirectory(prefix="gg-sheet-") as work:
-        bundle = ev.resolve_bundle(vae if vae is not None else model, work)
-        if not (bundle / "template_decoder.onnx").is_file():
-            raise ValueError(f"{bundle}: no template_decoder.onnx to decode templates with; "
+        bundle = ev.resolve_bundle(vae if vae is not None else model)
+        if not (bundle / DECODER_FILE).is_file():
+            raise ValueError(f"{bundle}: no {DECODER_FILE} to decode templates with; "
                              f"--decode needs a template-VAE model (pass --vae)")
-        m = gesturegen.load_model(str(bundle))
+        m = load_model(str(bundle))
         cfg = m.config
-        table = bundle / "templates.npy"
-        rows = np.load(table, allow_pickle=False).astype(np.float64) if table.is_file() else None
+        rows = None if m.templates is None else m.templates.astype(np.float64)
         codes = direction_codes(rows, directions, cfg.template_dim)
         clips = m.decode_template(codes)  # (2k, 64, 2, 121) normalized
         frames = np.concatenate([model_space_to_keypoints(c, cfg)[::SHEET_EVERY] for c in clips])

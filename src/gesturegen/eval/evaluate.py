@@ -10,11 +10,6 @@ scale_factor) is brought there by subtracting the neck and rescaling by
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-import math
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,50 +19,37 @@ import numpy as np
 from gesturegen import metrics as M
 from gesturegen import realism
 from gesturegen import skeleton as sk
-from gesturegen.config import ENCODER_FILE, FTD_ENCODER_FILE, file_sha256
-from gesturegen.files import atomic_path
+from gesturegen.config import (CONFIG_FILE, ENCODER_FILE, FTD_ENCODER_FILE, GENERATOR_FILE,
+                               ModelConfig)
+from gesturegen.data.sdt import SDTDataset
+from gesturegen.data.stats import load_stats
+from gesturegen.files import sha256
 from gesturegen.frontend import CLIP_FRAMES
+from gesturegen.registry import resolve_model_dir
+from gesturegen.runtime import load_model
+from gesturegen.sessions import get_session
+from gesturegen.train.options import RUN_CONFIG
 
 DEFAULT_MAX_CLIPS = 60  # clips evaluated by default: enough for a 32-d FTD, under a minute
 DEFAULT_SAMPLES = 2  # generations per clip; 2 is the least that gives sample diversity
 TEMPLATE_MODES = ("train", "normal", "gt")
 RESULT_FORMAT = "gesturegen-evaluation"
-COLUMNS = [  # (key, table header, format) in the order the table prints them
-    ("l2", "L2 dist.", "{:.1f}"), ("lip_sync_error", "E_lip", "{:.3f}"),
-    ("ftd_mu", "FTD", "{:.3f}"), ("ftd_mu_logvar", "FTD(mu,lv)", "{:.3f}"),
-    ("bc", "BC", "{:.3f}"), ("l1_div", "L1div", "{:.1f}"),
-    ("sample_diversity", "SampleDiv", "{:.1f}"), ("jitter", "Jitter", "{:.2f}"),
-]
 
 
-def resolve_bundle(spec, workdir=None) -> Path:
-    """A model bundle folder for `spec`: a bundle folder, a training run folder (exported to
-    a bundle under `workdir` first) or the name of a bundled model."""
+def resolve_bundle(spec) -> Path:
+    """A model bundle folder for `spec`: a bundle folder or a model name. A training run is
+    exported to a bundle first (`gesturegen evaluate` does that; see cli/evaluate.py)."""
     path = Path(spec)
-    if (path / "model.json").is_file():
+    if (path / CONFIG_FILE).is_file():
         return path
-    if (path / "config.json").is_file():
-        return _export_run(path, workdir)
+    if (path / RUN_CONFIG).is_file():
+        raise ValueError(f"{spec}: a training run, not a model bundle; export it with "
+                         f"`gesturegen export {spec} -o BUNDLE` (`gesturegen evaluate` does so "
+                         f"itself) and pass the bundle")
     if path.exists():
         raise ValueError(f"{spec}: neither a model bundle (no model.json) nor a training run "
                          f"(no config.json)")
-    from gesturegen.runtime import resolve_model_dir  # bundled names, with the known list
-
-    return resolve_model_dir(spec)
-
-
-def _export_run(run_dir: Path, workdir) -> Path:
-    """Export a training run to a temporary bundle (needs the train extra: torch)."""
-    try:
-        from gesturegen.train import export as export_mod  # lazily: torch only for runs
-    except ImportError as e:
-        raise RuntimeError(f"{run_dir}: evaluating a training run needs gesturegen[train] "
-                           f"(torch); export it with `gesturegen export` and pass the "
-                           f"bundle") from e
-    out = Path(workdir or tempfile.mkdtemp(prefix="gg-eval-")) / run_dir.name
-    fn = getattr(export_mod, "export_run", None) or getattr(export_mod, "export")
-    fn(run_dir, out)
-    return out
+    return resolve_model_dir(spec)  # bundled and installed names, with the known list
 
 
 def ftd_encoder_file(bundle: Path) -> Path | None:
@@ -92,19 +74,17 @@ class Extractor:
 
     @classmethod
     def load(cls, bundle: Path) -> "Extractor":
-        from gesturegen.config import ModelConfig
-
         onnx = ftd_encoder_file(bundle)
         if onnx is None:
             raise ValueError(f"{bundle}: no {ENCODER_FILE} (nor {FTD_ENCODER_FILE}), so no FTD "
                              f"extractor; pass --vae with a template-VAE model")
-        return cls(bundle, ModelConfig.load(bundle / "model.json"), _session(onnx),
+        return cls(bundle, ModelConfig.load(bundle / CONFIG_FILE), get_session(onnx),
                    file=onnx.name)
 
     @property
     def info(self) -> dict:
         return {"name": self.config.name, "path": str(self.bundle), "file": self.file,
-                "sha256": file_sha256(self.bundle / self.file)}
+                "sha256": sha256(self.bundle / self.file)}
 
     def encode(self, rel_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 64, 121, 2) comparison-space clips -> (mu, logvar) (N, D) each.
@@ -129,25 +109,12 @@ class Extractor:
         return np.concatenate(mus), np.concatenate(logvars)
 
 
-def _session(path: Path):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    try:
-        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    except Exception as e:  # onnxruntime raises its own exception types
-        raise RuntimeError(f"{path}: onnxruntime could not load it ({e})") from e
-
-
 def load_clips(data_dir, split: str = "test", max_clips: int | None = DEFAULT_MAX_CLIPS):
     """Ground-truth clips of a speaker folder: (rel_px (N, 64, 121, 2), audio list, info).
 
     With more clips than `max_clips`, evenly spaced ones are taken (neighbouring SDT clips
     overlap by 59 of 64 frames, so the first N would be a few seconds of one video).
     """
-    from gesturegen.data.sdt import SDTDataset
-
     data_dir = Path(data_dir)
     ds = SDTDataset(data_dir, split)
     n = len(ds)
@@ -171,17 +138,15 @@ def load_clips(data_dir, split: str = "test", max_clips: int | None = DEFAULT_MA
 
 def _data_scale(data_dir: Path) -> dict:
     try:
-        from gesturegen.data.stats import load_stats
-
         return {"scale_factor": float(load_stats(data_dir)["scale_factor"]),
                 "scale_source": "stats.json"}
-    except (ValueError, OSError, KeyError, ImportError):
+    except (ValueError, OSError, KeyError):
         return {"scale_factor": None, "scale_source": "model"}
 
 
-def _templates_for(bundle: Path, config, mode: str, rng, gt_mu):
+def _templates_for(bundle: Path, model, mode: str, rng, gt_mu):
     """A function (clip index) -> template vector or None, by the evaluation's template mode."""
-    kind, dim = config.template_kind, config.template_dim
+    kind, dim = model.config.template_kind, model.config.template_dim
     if kind == "none":
         return lambda i: None
     if mode == "gt":
@@ -189,9 +154,8 @@ def _templates_for(bundle: Path, config, mode: str, rng, gt_mu):
             raise ValueError(f"{bundle}: template mode 'gt' needs this model's own template "
                              f"encoder (a VAE model); use --template-mode train or normal")
         return lambda i: gt_mu[i].astype(np.float32)
-    table = bundle / "templates.npy"
-    if mode == "train" and table.is_file():
-        rows = np.load(table, allow_pickle=False).astype(np.float32)
+    rows = model.templates  # the runtime's (checked) templates.npy, or None
+    if mode == "train" and rows is not None:
         return lambda i: rows[rng.integers(len(rows))]
     return lambda i: rng.standard_normal(dim).astype(np.float32)  # N(0, I), as the runtime
 
@@ -199,13 +163,10 @@ def _templates_for(bundle: Path, config, mode: str, rng, gt_mu):
 def generate(bundle: Path, audio, samples: int, seed: int, mode: str, data_scale: float,
              gt_mu=None, progress: bool = False) -> np.ndarray:
     """(K, N, 64, 121, 2) comparison-space generations for every clip's audio."""
-    import gesturegen
-    from gesturegen.config import ModelConfig
-
-    config = ModelConfig.load(bundle / "model.json")
-    model = gesturegen.load_model(str(bundle))
+    model = load_model(str(bundle))
+    config = model.config
     rng = np.random.default_rng(seed)
-    pick = _templates_for(bundle, config, mode, rng, gt_mu)
+    pick = _templates_for(bundle, model, mode, rng, gt_mu)
     rescale = data_scale / config.scale_factor
     out = np.zeros((samples, len(audio), CLIP_FRAMES, sk.NUM_LANDMARKS, 2))
     jobs = [(k, i) for k in range(samples) for i in range(len(audio))]
@@ -225,7 +186,7 @@ def generate(bundle: Path, audio, samples: int, seed: int, mode: str, data_scale
 def _progress(items, enabled: bool, desc: str):
     if not enabled:
         return items
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
     return tqdm(items, desc=desc, leave=False)
 
@@ -284,139 +245,65 @@ def motion_summary(clips: np.ndarray, audio, fps: float = 15.0) -> dict:
     return realism.summarize(realism.measures(k, a, fps=fps) for k, a in zip(kp, audio))
 
 
-def _first_scale(models) -> float:
-    from gesturegen.config import ModelConfig
-
-    return float(ModelConfig.load(models[0] / "model.json").scale_factor)
+def first_scale(bundles) -> float:
+    """The first bundle's scale_factor: the speaker's scale when the data has no stats.json."""
+    return float(ModelConfig.load(bundles[0] / CONFIG_FILE).scale_factor)
 
 
 def evaluate(models, data_dir, split: str = "test", vae=None, samples: int = DEFAULT_SAMPLES,
              max_clips: int | None = DEFAULT_MAX_CLIPS, seed: int = 0, template_mode: str = "train",
-             progress: bool = False, keep_codes: bool = False) -> dict:
-    """Evaluate one or more models (bundle folders, run folders or bundled names) on one split."""
-    from gesturegen.config import ModelConfig
-
+             progress: bool = False, keep_codes: bool = False, specs=None) -> dict:
+    """Evaluate one or more models (bundle folders or model names) on one split; `specs`
+    are what each row records it was asked for [default: `models`]."""
     if not models:
         raise ValueError("give at least one model to evaluate")
     if template_mode not in TEMPLATE_MODES:
         raise ValueError(f"template mode {template_mode!r} is not one of {TEMPLATE_MODES}")
-    with tempfile.TemporaryDirectory(prefix="gg-eval-") as work:
-        bundles = [resolve_bundle(m, work) for m in models]
-        gt, audio, info = load_clips(data_dir, split, max_clips)
-        scale = info["scale_factor"]
-        if scale is None:  # no stats.json: trust the first model's speaker
-            scale = info["scale_factor"] = _first_scale(bundles)
-            gt = gt * scale  # load_clips left them in stored pixels
-        extractor = _pick_extractor(bundles, vae, work)
-        gt_codes = extractor.encode(gt) if extractor else None
-        rows = []
-        for spec, bundle in zip(models, bundles):
-            t0 = time.perf_counter()
-            config = ModelConfig.load(bundle / "model.json")
-            own = None
-            if template_mode == "gt" and (bundle / "template_encoder.onnx").is_file():
-                own = Extractor.load(bundle).encode(gt)[0]
-            pred = generate(bundle, audio, samples, seed, template_mode, scale, own, progress)
-            row = score(pred, gt, audio, gt_codes, extractor, config.fps)
-            row.update({"model": config.name, "spec": str(spec), "path": str(bundle),
-                        "sha256": file_sha256(bundle / "generator.onnx"),
-                        "template_kind": config.template_kind, "preset": config.preset,
-                        "seconds": round(time.perf_counter() - t0, 2)})
-            if not keep_codes:
-                row.pop("codes", None)
-            rows.append(row)
-        result = {
-            "format": RESULT_FORMAT, "version": 1, "data": info,
-            "settings": {"samples": samples, "max_clips": max_clips, "seed": seed,
-                         "template_mode": template_mode},
-            "extractor": extractor.info if extractor else None,
-            "ground_truth": ground_truth_row(gt, audio),
-            "rows": rows,
-        }
-        if keep_codes and gt_codes is not None:
-            result["gt_codes"] = gt_codes[0]
-        return result
+    bundles = [resolve_bundle(m) for m in models]
+    gt, audio, info = load_clips(data_dir, split, max_clips)
+    scale = info["scale_factor"]
+    if scale is None:  # no stats.json: trust the first model's speaker
+        scale = info["scale_factor"] = first_scale(bundles)
+        gt = gt * scale  # load_clips left them in stored pixels
+    extractor = pick_extractor(bundles, vae)
+    gt_codes = extractor.encode(gt) if extractor else None
+    rows = []
+    for spec, bundle in zip(specs or models, bundles):
+        t0 = time.perf_counter()
+        config = ModelConfig.load(bundle / CONFIG_FILE)
+        own = None
+        if template_mode == "gt" and (bundle / ENCODER_FILE).is_file():
+            own = Extractor.load(bundle).encode(gt)[0]
+        pred = generate(bundle, audio, samples, seed, template_mode, scale, own, progress)
+        row = score(pred, gt, audio, gt_codes, extractor, config.fps)
+        row.update({"model": config.name, "spec": str(spec), "path": str(bundle),
+                    "sha256": sha256(bundle / GENERATOR_FILE),
+                    "template_kind": config.template_kind, "preset": config.preset,
+                    "seconds": round(time.perf_counter() - t0, 2)})
+        if not keep_codes:
+            row.pop("codes", None)
+        rows.append(row)
+    result = {
+        "format": RESULT_FORMAT, "version": 1, "data": info,
+        "settings": {"samples": samples, "max_clips": max_clips, "seed": seed,
+                     "template_mode": template_mode},
+        "extractor": extractor.info if extractor else None,
+        "ground_truth": ground_truth_row(gt, audio),
+        "rows": rows,
+    }
+    if keep_codes and gt_codes is not None:
+        result["gt_codes"] = gt_codes[0]
+    return result
 
 
-def _pick_extractor(bundles, vae, work) -> Extractor | None:
+def pick_extractor(bundles, vae=None) -> Extractor | None:
     """--vae if given, else the first model that has a template encoder, else none (no FTD).
     One extractor serves every row: FTD values from different VAEs are not comparable."""
     if vae is not None:
-        return Extractor.load(resolve_bundle(vae, work))
+        return Extractor.load(resolve_bundle(vae))
     for b in bundles:
         if ftd_encoder_file(b) is not None:
             return Extractor.load(b)
     return None
 
 
-def _fmt(value, spec: str) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    return spec.format(value)
-
-
-def format_table(result: dict) -> str:
-    """The paper-style table: one row per model plus the ground truth."""
-    header = ["model"] + [h for _, h, _ in COLUMNS]
-    lines = [[r["model"]] + [_fmt(r.get(k), f) for k, _, f in COLUMNS] for r in result["rows"]]
-    truth = result["ground_truth"]
-    lines.append(["(ground truth)"] + [_fmt(truth.get(k), f) for k, _, f in COLUMNS])
-    widths = [max(len(x[c]) for x in [header] + lines) for c in range(len(header))]
-    fmt_line = lambda cells: "  ".join(  # noqa: E731
-        c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
-    d, ex = result["data"], result["extractor"]
-    out = [f"{d['speaker']} / {d['split']}: {d['num_clips']} of {d['available_clips']} clips, "
-           f"{result['settings']['samples']} sample(s) each, templates: "
-           f"{result['settings']['template_mode']}",
-           fmt_line(header), fmt_line(["-" * w for w in widths])]
-    out += [fmt_line(x) for x in lines]
-    chance = result["ground_truth"].get("bc_mismatched_audio")
-    if chance is not None:
-        out.append(f"BC chance level (ground truth against another clip's audio): {chance:.3f}")
-    out.append(f"FTD extractor: {ex['name']} ({ex.get('file', ENCODER_FILE)} sha256 "
-               f"{ex['sha256'][:12]})" if ex else "FTD extractor: none (no template encoder; pass --vae)")
-    if "motion" in truth:
-        out += ["", "motion (gesturegen.realism, mean over the clips; Oliver: the paper's "
-                    "released model)", motion_table(result)]
-    return "\n".join(out)
-
-
-def motion_table(result: dict) -> str:
-    """The realism measures: one column per model, the ground truth's and Oliver's beside."""
-    columns = {}
-    for i, r in enumerate(result["rows"]):
-        name = r["model"] if r["model"] not in columns else f"{r['model']} ({i + 1})"
-        columns[name] = r.get("motion") or {}
-    columns["(ground truth)"] = result["ground_truth"].get("motion") or {}
-    columns["Oliver"] = realism.OLIVER
-    return realism.format_table(columns)
-
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items() if not isinstance(v, np.ndarray)}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def write_results(result: dict, json_path) -> tuple[Path, Path]:
-    """results.json (everything) and results.csv beside it (one line per row)."""
-    json_path = Path(json_path)
-    csv_path = json_path.with_suffix(".csv")
-    with atomic_path(json_path) as tmp:
-        Path(tmp).write_text(json.dumps(_plain(result), indent=1) + "\n")
-    buf = io.StringIO()
-    keys = ["model"] + [k for k, _, _ in COLUMNS] + ["seconds", "template_kind", "preset", "sha256"]
-    writer = csv.DictWriter(buf, fieldnames=keys + ["extractor_sha256"], extrasaction="ignore")
-    writer.writeheader()
-    ex = result["extractor"]["sha256"] if result["extractor"] else ""
-    for row in result["rows"] + [dict(result["ground_truth"], model="(ground truth)")]:
-        writer.writerow({**{k: _plain(row.get(k)) for k in keys}, "extractor_sha256": ex})
-    with atomic_path(csv_path) as tmp:
-        Path(tmp).write_text(buf.getvalue())
-    return json_path, csv_path

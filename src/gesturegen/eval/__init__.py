@@ -1,0 +1,1 @@
+"""Evaluation on model bundles (never torch): the metrics table and template-space pictures."""
