@@ -86,7 +86,7 @@ def test_load_model_errors_say_what_is_wrong(tmp_path):
 
 
 def test_model_card_lists_the_facts():
-    from gesturegen.config import model_card
+    from gesturegen.card import model_card
 
     cfg = _cfg(name="card", training={"recipe": "sdt-bp", "steps": 5000, "nested": {"x": 1}},
                metrics={"FTD": 12.345678}, export={"parity": {"max_abs_diff": [1e-6, 3e-5]}})

@@ -11,6 +11,9 @@ The public API never imports torch; training lives in `gesturegen.train`.
 from __future__ import annotations
 
 import os
+import shutil
+import sys
+import tempfile
 
 __version__ = "0.1.0"
 
@@ -20,6 +23,7 @@ __all__ = ["__version__", "load_model", "save"]
 def load_model(name_or_dir="default", threads: int | None = None):
     """Load a model by name (bundled, in $GESTUREGEN_MODELS or the user data folder) or a
     bundle folder; `threads` caps onnxruntime's threads [default: all cores]."""
+    # lazily: the CLI imports this package, and `gesturegen --help` needs no numpy
     from gesturegen.runtime import load_model as _load_model
 
     return _load_model(name_or_dir, threads=threads)
@@ -36,18 +40,14 @@ def save(path, keypoints, meta: dict | None = None, audio=None, progress: bool =
     if os.fspath(path) == "-":
         _json_to_stdout(keypoints, meta)
         return None
-    from gesturegen.writers import write_output  # lazily: `import gesturegen` stays light
+    from gesturegen.writers import write_output  # lazily, as load_model
 
     return write_output(path, keypoints, meta, audio=audio, progress=progress)
 
 
 def _json_to_stdout(keypoints, meta) -> None:
     """The JSON writer writes files atomically; write one in a temp folder and copy it out."""
-    import shutil
-    import sys
-    import tempfile
-
-    from gesturegen.writers import write_keypoints
+    from gesturegen.writers import write_keypoints  # lazily, as load_model
 
     with tempfile.TemporaryDirectory(prefix="gesturegen-") as tmp:
         name = os.path.join(tmp, "out.json")

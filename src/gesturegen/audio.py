@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import os
 import subprocess
+import sys
 import tempfile
 import threading
 import numpy as np
@@ -168,7 +169,7 @@ def _check_path(path: str) -> None:
 
 def _to_mono_16k(data: np.ndarray, sr: int, name: str) -> np.ndarray:
     """(frames, channels) at sr -> validated 16 kHz mono float32 (soxr HQ)."""
-    import soxr
+    import soxr  # lazily: `import gesturegen` and --help stay light
 
     if data.size == 0:
         raise ValueError(f"{name}: audio file holds no samples")
@@ -218,8 +219,6 @@ def load_audio(source, name: str | None = None) -> np.ndarray:
     if hasattr(source, "read"):
         return _load_file_object(source, name or getattr(source, "name", None) or "audio stream")
     if isinstance(source, str) and source == "-":
-        import sys
-
         if sys.stdin is None or sys.stdin.isatty():  # nothing piped in: waiting would hang
             raise ValueError("standard input is a terminal, not audio; pipe a file in, e.g. "
                              "cat speech.wav | gesturegen synth - -o speech.json")

@@ -235,7 +235,7 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
 def _collect(tasks, jobs, progress, result, cluster=None, out_dir=None) -> None:
     bar = None
     if progress and tasks:
-        from tqdm import tqdm
+        from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
         bar = tqdm(total=len(tasks), unit="file", file=sys.stderr, leave=False)
     try:

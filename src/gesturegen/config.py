@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen import audio
+from gesturegen import frontend
 from gesturegen.frontend import CLIP_FRAMES
 from gesturegen.files import atomic_path
 from gesturegen.files import sha256 as file_sha256  # re-exported: the tests' name
@@ -48,14 +48,15 @@ _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
 @dataclass
 class MelConfig:
-    """torchaudio MelSpectrogram parameters the generator was trained on (power, no log)."""
+    """torchaudio MelSpectrogram parameters the generator was trained on (power, no log); the
+    defaults are the one front end's (gesturegen.frontend), and a bundle must match them."""
 
-    n_fft: int = 512
-    win_length: int = 400  # samples, 25 ms at 16 kHz
-    hop_length: int = 160  # samples, 10 ms at 16 kHz
-    f_min: float = 55.0  # Hz
-    f_max: float = 7500.0  # Hz
-    n_mels: int = 80
+    n_fft: int = frontend.N_FFT
+    win_length: int = frontend.WIN_LENGTH
+    hop_length: int = frontend.HOP_LENGTH
+    f_min: float = frontend.F_MIN
+    f_max: float = frontend.F_MAX
+    n_mels: int = frontend.N_MELS
     power: float = 2.0
     mel_scale: str = "htk"
     norm: str | None = None
@@ -82,8 +83,8 @@ class ModelConfig:
     scale_factor: float = 1.0  # stored pixels -> output pixels (the reference's convention)
     hierarchical: bool = True  # model space is the parted form (face/hands relative to roots)
     format_version: int = FORMAT_VERSION
-    sample_rate: int = 16000  # Hz
-    fps: float = 15.0  # frames per second
+    sample_rate: int = frontend.SAMPLE_RATE  # Hz
+    fps: float = float(frontend.FPS)  # frames per second
     mel: MelConfig = field(default_factory=MelConfig)
     layout: str = "openpose-137"
     num_landmarks: int = 121
@@ -156,9 +157,9 @@ class ModelConfig:
 
     def _validate_front_end(self) -> None:
         """The runtime's audio front end is fixed: a bundle must ask for exactly that."""
-        if self.sample_rate != audio.SAMPLE_RATE:
+        if self.sample_rate != frontend.SAMPLE_RATE:
             raise ValueError(f"sample_rate is {self.sample_rate} but the runtime's front end "
-                             f"runs at {audio.SAMPLE_RATE} Hz only; re-export the model")
+                             f"runs at {frontend.SAMPLE_RATE} Hz only; re-export the model")
         _check_range("fps", self.fps, 1, MAX_FPS)
         if self.fps != int(self.fps):
             raise ValueError(f"fps must be a whole number, got {self.fps}")
@@ -331,34 +332,3 @@ def default_anchor(mean_global: np.ndarray, scale_factor: float,
     lo, hi = xy.min(axis=1), xy.max(axis=1)
     centre = (lo + hi) / 2
     return (round(float(canvas[0] / 2 - centre[0]), 2), round(float(canvas[1] / 2 - centre[1]), 2))
-
-
-def model_card(cfg: ModelConfig, sizes: dict | None = None) -> str:
-    """README.md of a bundle: the facts model.json holds, as a model card to complete."""
-    t = cfg.training or {}
-    size = sum((sizes or {}).values())
-    rows = [("name", cfg.name), ("preset", cfg.preset), ("norm", cfg.norm),
-            ("template", f"{cfg.template_kind}, dim {cfg.template_dim}, "
-                         f"{cfg.num_templates} learned"),
-            ("pose form", "hierarchical" if cfg.hierarchical else "global"),
-            ("weights", cfg.quantize if cfg.quantize != "none" else "fp32"),
-            ("size on disk", f"{size / 1e6:.1f} MB" if sizes else "?")]
-    rows += [(f"training: {k}", v) for k, v in t.items() if v is not None
-             and not isinstance(v, (dict, list))]
-    rows += [(f"metric: {k}", f"{v:.4g}" if isinstance(v, float) else v)
-             for k, v in (cfg.metrics or {}).items() if not isinstance(v, (dict, list))]
-    q = (cfg.export or {}).get("quantization")
-    if q:
-        rows.append(("quantization error", f"{q['mean_px']:.3f} px mean, {q['max_px']:.2f} px "
-                                           f"max vs fp32 at {cfg.canvas[0]}x{cfg.canvas[1]}"))
-    parity = (cfg.export or {}).get("parity") or {}
-    if parity.get("max_abs_diff"):
-        rows.append(("export parity", f"max abs diff {max(parity['max_abs_diff']):.1e} "
-                                      f"(onnxruntime vs torch, normalized poses)"))
-    if "sample_max_abs_px" in parity:
-        rows.append(("export parity", f"one step {parity['step_max_abs_diff']:.1e}; seeded "
-                                      f"{parity['sample_frames']}-frame sample "
-                                      f"{parity['sample_max_abs_px']:.1e} px"))
-    table = "\n".join(f"| {k} | {v} |" for k, v in rows)
-    return (f"# Model card: {cfg.name}\n\n{cfg.description or ''}\n\n| | |\n|---|---|\n"
-            f"{table}\n\nFiles: " + ", ".join(sorted(sizes or {})) + ".\n")

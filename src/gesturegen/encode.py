@@ -131,7 +131,7 @@ def _write_all(pipe, full: queue.Queue, free: queue.Queue, failed: list) -> None
 def encode(cmd: list, kp, drawer: Drawer, progress: bool, label: str) -> None:
     """Run ffmpeg `cmd` reading raw I420 frames on stdin, one per pose in `kp`; the poses are
     drawn on this thread while a writer thread feeds the pipe."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
     free, full, failed = queue.Queue(), queue.Queue(), []
     for _ in range(IN_FLIGHT):

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import math
+
 import numpy as np
 
 SAMPLE_RATE = 16000  # Hz, what the generator was trained on
@@ -21,6 +23,30 @@ CLIP_SAMPLES = 68267  # audio samples in one SDT pack clip (64 / 15 s at 16 kHz,
 # of pose frames' worth of samples, int(64 * 16000 / 15).
 CLIP_AUDIO = CLIP_FRAMES * SAMPLE_RATE // FPS  # 68266 samples
 MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+
+
+def frame_rms(audio, num_frames: int, fps: float = 15.0, sample_rate: int = SAMPLE_RATE):
+    """RMS of each pose frame's own samples [round(i sr/fps), round((i+1) sr/fps)), for the
+    frames the audio covers (at most num_frames)."""
+    wave = check_mono(audio)
+    n = min(int(num_frames), int(math.floor(wave.size * fps / sample_rate)))
+    if n <= 0:
+        return np.zeros(0)
+    edges = np.round(np.arange(n + 1) * (sample_rate / fps)).astype(np.int64)
+    energy = np.add.reduceat(np.square(wave[:edges[-1]], dtype=np.float32), edges[:-1],
+                             dtype=np.float64)
+    return np.sqrt(energy / np.diff(edges))
+
+
+def check_mono(audio) -> np.ndarray:
+    """A mono float32 wave of finite samples (ValueError otherwise)."""
+    wave = np.asarray(audio, dtype=np.float32)
+    if wave.ndim != 1:
+        raise ValueError(f"audio: expected a mono wave (n,), got shape {wave.shape}; load it "
+                         f"with gesturegen.audio.load_audio")
+    if not np.all(np.isfinite(wave)):
+        raise ValueError("audio: the wave holds NaN or Inf samples")
+    return wave
 
 
 def num_frames(n_samples: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from gesturegen import skeleton as sk
+from gesturegen.frontend import mel_spectrogram
 
 LIP_EPS = 1e-4  # px, keeps E_lip finite for a clip whose mouth never opens (the reference's value)
 BC_SIGMA = 0.3  # s, Gaussian width of beat consistency (EMAGE/BEAT: metric.alignment(0.3, ...))
@@ -166,8 +167,6 @@ def onset_strength(wave) -> np.ndarray:
     frame-to-frame increase of the log (dB) power mel, the frame's value is its rise from the
     previous frame (first frame 0). librosa.onset.onset_strength's method, on our own mel.
     """
-    from gesturegen.audio import mel_spectrogram  # lazily: keeps the metrics import light
-
     db = 10.0 * np.log10(np.maximum(mel_spectrogram(wave).astype(np.float64), 1e-10))
     db = np.maximum(db, db.max() - _TOP_DB)
     flux = np.maximum(0.0, np.diff(db, axis=1)).mean(axis=0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import _thread
 import collections
 import contextlib
 import multiprocessing
@@ -10,6 +11,7 @@ import os
 import signal
 import sys
 import threading
+import time
 
 POLL_SECONDS = 0.2  # how often the parent looks at its workers and workers at their parent
 STOP_SECONDS = 3.0  # a stopped worker gets this long to clean up before it is killed
@@ -161,9 +163,6 @@ def _worker_init(parent: int) -> None:
 
 def _watch_parent(parent: int) -> None:
     """A worker whose parent died (even by SIGKILL) stops, cleaning up as on SIGTERM."""
-    import _thread
-    import time
-
     while os.getppid() == parent:
         time.sleep(POLL_SECONDS)
     _thread.interrupt_main(signal.SIGTERM)

@@ -43,9 +43,9 @@ import math
 import numpy as np
 
 from gesturegen import metrics as M
-from gesturegen.audio import SAMPLE_RATE
+from gesturegen.frontend import SAMPLE_RATE, check_mono, frame_rms
+from gesturegen.skeleton import NUM_KEYPOINTS
 
-NUM_POINTS = 137  # OpenPose BODY_25 + face 70 + two hands 21
 # The points measured, gathered once so a long take never copies all 137 points.
 _USED = np.r_[2:8, 87, 91, 95:137]  # shoulders, elbows, wrists, inner lips, both hands
 _BODY = slice(0, 6)  # points 2..7 in _USED order
@@ -93,7 +93,7 @@ __all__ = ["measures", "diversity", "summarize", "check_goals", "format_table", 
 
 def _check_kp(kp, name: str = "keypoints") -> np.ndarray:
     a = np.asarray(kp)
-    if a.ndim != 3 or a.shape[1:] != (NUM_POINTS, 3) or a.shape[0] < 1:
+    if a.ndim != 3 or a.shape[1:] != (NUM_KEYPOINTS, 3) or a.shape[0] < 1:
         raise ValueError(f"{name}: expected (F >= 1, 137, 3) keypoints (x, y, c), got shape "
                          f"{a.shape}; read files with gesturegen.writers.read_keypoints")
     return a
@@ -187,29 +187,6 @@ def _motion(p: np.ndarray, sw: float) -> dict:
     }
 
 
-def frame_rms(audio, num_frames: int, fps: float = 15.0, sample_rate: int = SAMPLE_RATE):
-    """RMS of each pose frame's own samples [round(i sr/fps), round((i+1) sr/fps)), for the
-    frames the audio covers (at most num_frames)."""
-    wave = _check_audio(audio)
-    n = min(int(num_frames), int(math.floor(wave.size * fps / sample_rate)))
-    if n <= 0:
-        return np.zeros(0)
-    edges = np.round(np.arange(n + 1) * (sample_rate / fps)).astype(np.int64)
-    energy = np.add.reduceat(np.square(wave[:edges[-1]], dtype=np.float32), edges[:-1],
-                             dtype=np.float64)
-    return np.sqrt(energy / np.diff(edges))
-
-
-def _check_audio(audio) -> np.ndarray:
-    wave = np.asarray(audio, dtype=np.float32)
-    if wave.ndim != 1:
-        raise ValueError(f"audio: expected a mono wave (n,), got shape {wave.shape}; load it "
-                         f"with gesturegen.audio.load_audio")
-    if not np.all(np.isfinite(wave)):
-        raise ValueError("audio: the wave holds NaN or Inf samples")
-    return wave
-
-
 def _nearest(times: np.ndarray, sorted_beats: np.ndarray) -> np.ndarray:
     """Distance from each time to the nearest beat (sorted_beats non-empty)."""
     i = np.clip(np.searchsorted(sorted_beats, times), 1, sorted_beats.size - 1)
@@ -254,7 +231,7 @@ def _audio_measures(p: np.ndarray, sw: float, audio, fps: float, sample_rate: in
     if int(sample_rate) != SAMPLE_RATE:
         raise ValueError(f"audio: the realism measures take {SAMPLE_RATE} Hz audio, got "
                          f"{sample_rate} Hz; load it with gesturegen.audio.load_audio")
-    wave = _check_audio(audio)
+    wave = check_mono(audio)
     rms = frame_rms(wave, len(p), fps, sample_rate)
     gap = _norm(p[:len(rms), _LIPS[0]] - p[:len(rms), _LIPS[1]])
     silent = rms < max(_pct(rms, 95) * 10.0 ** (-SILENCE_DB / 20.0), SILENCE_FLOOR)

@@ -110,7 +110,7 @@ def guess_canvas(keypoints) -> tuple[int, int]:
     return int(np.ceil(x_max / 2)) * 2, int(np.ceil(y_max / 2)) * 2
 
 
-def _check_keypoints(keypoints) -> np.ndarray:
+def _video_keypoints(keypoints) -> np.ndarray:
     kp = np.asarray(keypoints, dtype=np.float32)
     if kp.ndim != 3 or kp.shape[1:] != (skeleton.NUM_KEYPOINTS, 3):
         raise ValueError(f"expected keypoints of shape (F, 137, 3), got {kp.shape}")
@@ -180,7 +180,7 @@ class _Background:
 def _write_soundtrack(wav: str, audio, num_samples: int) -> None:
     """The soundtrack as a float32 16 kHz mono WAV, trimmed or zero-padded to `num_samples`;
     written in blocks, so an hour of audio is never copied whole."""
-    import soundfile
+    import soundfile  # lazily: `import gesturegen` and --help stay light
 
     if isinstance(audio, (str, os.PathLike)):
         wave = load_audio(audio)
@@ -206,20 +206,18 @@ def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
 
 
 def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAULT_SIZE,
-                 background=None, progress: bool = False, *, canvas=DEFAULT_SIZE,
-                 audio_path=None) -> Path:
+                 background=None, progress: bool = False, *, canvas=DEFAULT_SIZE) -> Path:
     """Write an H.264 (+ AAC) MP4 of a (F, 137, 3) keypoint sequence; exactly F video frames.
 
-    `audio` (or `audio_path`) is a file path or a float32 16 kHz wave, trimmed or padded to
+    `audio` is a file path or a float32 16 kHz wave, trimmed or padded to
     F / fps seconds. `background` is an image or a (looping) video, resized to `size`.
     Keypoints are in pixels of `canvas` (w, h) and are scaled when `size` differs.
     """
-    kp = _check_keypoints(keypoints)
+    kp = _video_keypoints(keypoints)
     size = _check_size(size)
     if fps <= 0:
         raise ValueError(f"fps must be positive, got {fps}")
     kp = fit_keypoints(kp, canvas, size)
-    audio = audio if audio is not None else audio_path
     out_path = Path(out_path)
     with tempfile.TemporaryDirectory(prefix="gesturegen-render-") as tmp_dir:
         wav = None
@@ -256,7 +254,7 @@ def contact_sheet(keypoints, out_png, every: int = 8, columns: int | None = None
                   tile_height: int = 360, background=(255, 255, 255)) -> Path:
     """A PNG of every `every`-th frame (0, every, ...), each cropped to the person's box
     (one box shared by all frames), tiled in one row, or a grid of `columns` tiles per row."""
-    kp = _check_keypoints(keypoints)
+    kp = _video_keypoints(keypoints)
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     chosen = kp[::every]

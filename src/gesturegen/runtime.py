@@ -158,7 +158,7 @@ class Model:
         out = np.empty((total, 2, cfg.num_landmarks), dtype=np.float32)
         bar = None
         if progress:
-            from tqdm import tqdm
+            from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
             bar = tqdm(total=len(windows), unit="window", file=sys.stderr, leave=False)
         prev_end = 0

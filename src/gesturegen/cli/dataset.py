@@ -46,6 +46,7 @@ def dataset():
 @click.pass_context
 def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment, like):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
+    # lazily, as every command: --help stays fast
     from gesturegen.data.generate import make_synthetic
 
     langs = tuple(x.strip() for x in languages.split(",") if x.strip())
@@ -63,6 +64,7 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite,
 @dataset.command()
 def presets():
     """List the speaker presets `dataset synth --like` takes, with their shoulder widths."""
+    # lazily, as every command: --help stays fast
     from gesturegen.data.speakers import get_preset, preset_names
 
     for name in preset_names():
@@ -76,6 +78,7 @@ def stats(ctx, speaker_dir):
     """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json,
     with the motion-realism measures of its clips beside the paper's Oliver model's (and its
     posture against the real speaker a `--like` set was made like)."""
+    # lazily, as every command: --help stays fast
     from gesturegen.data.report import format_report, stats_with_report
     from gesturegen.data.stats import write_stats
 
@@ -112,6 +115,7 @@ def import_(ctx, keypoints, audio_path, videos, out_dir, speaker, fps, overwrite
         return _import_videos(ctx, videos, out_dir, speaker, overwrite)
     if not (keypoints and audio_path):
         raise click.UsageError("pass --keypoints and --audio, or --video")
+    # lazily, as every command: --help stays fast
     from gesturegen.data.openpose_import import import_recording
 
     summary = import_recording(keypoints, audio_path, out_dir, speaker, fps=fps,
@@ -128,6 +132,7 @@ def _found(c: dict) -> str:
 
 
 def _import_videos(ctx, videos, out_dir, speaker, overwrite):
+    # lazily, as every command: --help stays fast
     from gesturegen.data.video_import import import_videos
 
     summary = import_videos(videos, out_dir, speaker, overwrite=overwrite,
@@ -153,6 +158,7 @@ def _import_videos(ctx, videos, out_dir, speaker, overwrite):
 @click.pass_context
 def show(ctx, speaker_dir, clip, count, out_path):
     """Render one clip with its audio (.mp4), or a contact sheet of clips (.png)."""
+    # lazily, as every command: --help stays fast
     from gesturegen.data.sdt import render_clip, sheet_clips
 
     if out_path.lower().endswith(".png"):

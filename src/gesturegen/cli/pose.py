@@ -26,7 +26,7 @@ def pose(ctx, video, output, fps, restart):
     Needs mediapipe 0.10.21 (see the README's optional step). A long video is checkpointed
     every 20 s of footage; running the same command again resumes where it stopped.
     """
-    from gesturegen.data.video_pose import coverage
+    from gesturegen.data.video_pose import coverage  # lazily, as every command: --help stays fast
     from gesturegen.data.video_track import track_video
     from gesturegen.writers import output_format, write_keypoints
 

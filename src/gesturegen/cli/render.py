@@ -13,7 +13,7 @@ from gesturegen.cli.options import (is_quiet, parse_canvas, parse_size, show_pro
 
 def _canvas(meta: dict, kp, given, source: Path, quiet: bool) -> tuple[int, int]:
     """--canvas, else the file's own canvas, else a guess from the points (with a warning)."""
-    from gesturegen.render import guess_canvas
+    from gesturegen.render import guess_canvas  # lazily, as every command: --help stays fast
 
     if given is not None:
         return given
@@ -64,7 +64,7 @@ def _check_output(output: Path, *inputs) -> None:
 @click.pass_context
 def render(ctx, keypoints, output, audio, background, canvas, size, fps, strip):
     """Draw KEYPOINTS as an OpenPose-style skeleton video (H.264 + AAC MP4)."""
-    from gesturegen import render as rnd
+    from gesturegen import render as rnd  # lazily, as every command: --help stays fast
     from gesturegen.audio import load_audio
     from gesturegen.writers import read_keypoints
 

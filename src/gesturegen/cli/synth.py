@@ -132,17 +132,17 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
     opts = _template_options(seed, template, template_mix, template_from, num_samples)
     plan = [(src, _check_target(src, target, num_samples))
             for src, target in _plan(audio, output, fmt)]
-    net = load_model(model)
-    if temperature is not None and net.flow is None:
+    loaded = load_model(model)
+    if temperature is not None and loaded.flow is None:
         raise click.UsageError(f"--temperature: model {model!r} is not a flow; it takes none")
     try:  # every template option is checked once, before any audio is read
-        net.resolve_template(**opts)
+        loaded.resolve_template(**opts)
     except TemplateError as e:
         raise click.UsageError(str(e)) from e
     failed = []
     for src, targets in plan:
         try:
-            _synth_one(ctx, net, src, targets, seed, size, opts, temperature)
+            _synth_one(ctx, loaded, src, targets, seed, size, opts, temperature)
         except USER_ERRORS as e:
             if len(plan) == 1:
                 raise
@@ -154,17 +154,17 @@ def synth(ctx, audio, output, fmt, model, seed, template, template_mix, template
         ctx.exit(1)
 
 
-def _synth_one(ctx, net, src: str, targets: list, seed, size, opts: dict,
+def _synth_one(ctx, loaded, src: str, targets: list, seed, size, opts: dict,
                temperature=None) -> None:
     import gesturegen  # lazily, as above
     from gesturegen.audio import read_wave
 
     wave, name = read_wave(src)
-    long_audio = len(wave) > PROGRESS_SECONDS * net.config.sample_rate
+    long_audio = len(wave) > PROGRESS_SECONDS * loaded.config.sample_rate
     base = 0 if seed is None else seed
     for k, target in enumerate(targets):
         sample_seed = base + k if not any(v is not None for v in opts.values()) else None
-        keypoints, meta = net.synthesize(wave, seed=sample_seed, size=size,
+        keypoints, meta = loaded.synthesize(wave, seed=sample_seed, size=size,
                                          progress=show_progress(ctx) and long_audio,
                                          temperature=temperature, **opts)
         meta["audio"]["file"] = name

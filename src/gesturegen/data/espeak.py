@@ -74,7 +74,7 @@ def sentences(language: str, rng: np.random.Generator, n: int) -> str:
 
 def speak(text: str, voice: str, rate: int, pitch: int) -> np.ndarray:
     """Synthesize `text` with espeak-ng; float32 mono at 16 kHz."""
-    import soundfile as sf
+    import soundfile as sf  # lazily: `import gesturegen` and --help stay light
     import soxr
 
     exe = shutil.which("espeak-ng")

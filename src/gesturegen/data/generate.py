@@ -12,6 +12,8 @@ import numpy as np
 from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, load_audio
 from gesturegen.data import sdt
 from gesturegen.data.augment import augment, describe
+from gesturegen.data.espeak import LANGUAGES, available, espeak_stream
+from gesturegen.data.tts import choices, speech_stream
 from gesturegen.data.features import analyse
 from gesturegen.data.report import stats_with_report
 from gesturegen.data.stats import write_stats
@@ -34,9 +36,6 @@ def _clip_seeds(seed: int, k: int):
 
 def _speech_waves(job: dict, n: int) -> tuple[list[np.ndarray], dict]:
     """The task's clips cut from one espeak-ng or TTS stream, and what spoke them."""
-    from gesturegen.data.espeak import espeak_stream
-    from gesturegen.data.tts import speech_stream
-
     rng = np.random.default_rng(np.random.SeedSequence([job["seed"], job["task"], 1]))
     if job["audio"] == "espeak":
         stream, info = espeak_stream(n * CLIP_SAMPLES, rng, job["languages"])
@@ -140,8 +139,6 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
     languages = tuple(languages)
     waves = None
     if audio == "espeak":
-        from gesturegen.data.espeak import LANGUAGES, available
-
         bad = [lang for lang in languages if lang not in LANGUAGES]
         if bad or not languages:
             raise ValueError(f"unknown espeak language(s) {bad}: use {', '.join(LANGUAGES)}")
@@ -149,8 +146,6 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
             raise ValueError("espeak-ng is not installed (apt install espeak-ng); "
                              "use --audio babble or --audio FOLDER instead")
     elif audio == "tts":
-        from gesturegen.data.tts import choices
-
         choices(languages)  # a clear error before any work when no engine can speak
     elif audio != "babble":
         if not Path(audio).is_dir():
@@ -175,7 +170,7 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
 
 
 def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     bar = tqdm(total=sum(len(t["clips"]) for t in tasks), unit="clip", disable=not progress,

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS, SAMPLE_RATE
+from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS, SAMPLE_RATE, ffmpeg_exe, load_audio
 from gesturegen.data import sdt
+from gesturegen.data.generate import check_target, finish_dataset
 from gesturegen.skeleton import channels_first
+from gesturegen.writers import read_keypoints
 
 CLIP_STRIDE = 5  # frames between clip starts, as the reference (FPS // 3)
 SPLIT_SHARE = 0.1  # dev and test each take the last 10% of the recording (at least a clip)
@@ -25,15 +27,9 @@ MEDIAN_WINDOW = 7  # frames of that running median
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v", ".mpg", ".mpeg")
 
 
-def _ffmpeg() -> str:
-    import imageio_ffmpeg
-
-    return imageio_ffmpeg.get_ffmpeg_exe()
-
-
 def _video_fps(path: Path) -> float | None:
     """The video stream's frame rate from ffmpeg's banner, or None when there is no video."""
-    proc = subprocess.run([_ffmpeg(), "-hide_banner", "-nostdin", "-i", str(path)],
+    proc = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path)],
                           capture_output=True, text=True, timeout=60)
     m = re.search(r"Video:.*?(\d+(?:\.\d+)?) fps", proc.stderr)
     return float(m.group(1)) if m else None
@@ -41,8 +37,6 @@ def _video_fps(path: Path) -> float | None:
 
 def load_recording_audio(path) -> tuple[np.ndarray, float | None]:
     """(16 kHz mono wave, video fps or None) from a sound file, or from a video via ffmpeg."""
-    from gesturegen.audio import load_audio
-
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: audio or video file not found")
@@ -51,7 +45,7 @@ def load_recording_audio(path) -> tuple[np.ndarray, float | None]:
     fps = _video_fps(path)
     with tempfile.TemporaryDirectory(prefix="gesturegen-import-") as tmp:
         wav = os.path.join(tmp, "audio.wav")
-        cmd = [_ffmpeg(), "-nostdin", "-v", "error", "-i", str(path), "-vn", "-ac", "1",
+        cmd = [ffmpeg_exe(), "-nostdin", "-v", "error", "-i", str(path), "-vn", "-ac", "1",
                "-ar", str(SAMPLE_RATE), "-f", "wav", wav]
         try:
             subprocess.run(cmd, capture_output=True, check=True, timeout=600)
@@ -206,9 +200,6 @@ def check_speaker(speaker: str) -> None:
 def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None = None,
                      overwrite: bool = False) -> dict:
     """Build `<out_dir>/<speaker>/` from an OpenPose folder and the recording's audio/video."""
-    from gesturegen.data.generate import check_target, finish_dataset
-    from gesturegen.writers import read_keypoints
-
     check_speaker(speaker)
     kp_path = Path(keypoints)
     if not kp_path.is_dir():

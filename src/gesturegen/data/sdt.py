@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS
 from gesturegen.files import atomic_path
-from gesturegen.skeleton import KEEP_122, NUM_KEYPOINTS
+from gesturegen.skeleton import KEEP_122, NUM_KEYPOINTS, frames_major
 
 CSV_NAME = "processed_137.csv"
 CSV_COLUMNS = ["dataset", "start", "end", "interval_id", "pose_fn", "audio_fn", "video_fn",
@@ -185,9 +185,7 @@ class SDTDataset:
 
 def render_clip(speaker_dir, clip: int, out_path) -> dict:
     """Render row `clip` of processed_137.csv with its audio to an MP4; returns the row."""
-    from gesturegen.audio import FPS
-    from gesturegen.render import render_video
-    from gesturegen.skeleton import frames_major
+    from gesturegen.render import render_video  # lazily: cv2 loads only to draw
 
     rows = read_rows(speaker_dir)
     if not 0 <= clip < len(rows):
@@ -202,8 +200,7 @@ def render_clip(speaker_dir, clip: int, out_path) -> dict:
 def sheet_clips(speaker_dir, first: int, count: int, out_png, every: int = 4) -> list[dict]:
     """A PNG contact sheet: one row per clip (rows first .. first + count - 1 of
     processed_137.csv), every `every`-th frame across; returns the rows drawn."""
-    from gesturegen.render import contact_sheet
-    from gesturegen.skeleton import frames_major
+    from gesturegen.render import contact_sheet  # lazily: cv2 loads only to draw
 
     rows = read_rows(speaker_dir)
     chosen = rows[first:first + count]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gesturegen.data.sdt import load_split
 from gesturegen.files import atomic_path
 from gesturegen.skeleton import NUM_LANDMARKS, to_hierarchical, to_relative
 
@@ -73,8 +74,6 @@ def pose_stats(poses: np.ndarray, speaker: str = "") -> dict:
 
 def compute_stats(speaker_dir, split: str = "train") -> dict:
     """Statistics of a speaker folder's training clips (clips with missing points excluded)."""
-    from gesturegen.data.sdt import load_split
-
     data = load_split(speaker_dir, split, audio=False)
     if len(data["pose"]) == 0:
         raise ValueError(f"{speaker_dir}: no usable {split} clips to compute statistics from "

@@ -75,7 +75,7 @@ def choices(languages=("en", "cmn"), engines=None) -> list[tuple[str, str]]:
 
 def _run_wave(cmd: list[str], wav: Path, name: str) -> np.ndarray:
     """Run an engine that writes `wav`; its audio as float32 mono at 16 kHz."""
-    import soundfile as sf
+    import soundfile as sf  # lazily: `import gesturegen` and --help stay light
     import soxr
 
     try:

@@ -7,6 +7,9 @@ import os
 from pathlib import Path
 
 from gesturegen.audio import FPS
+from gesturegen.data.generate import check_target, finish_dataset
+from gesturegen.data.video_track import track_video
+from gesturegen.writers import read_keypoints, write_keypoints
 from gesturegen.data.openpose_import import (check_speaker, load_recording_audio,
                                              prepare_recording, write_recording)
 from gesturegen.data.video_pose import coverage
@@ -21,9 +24,6 @@ def _cache_dir(out_dir, speaker: str) -> Path:
 
 def _track(video: Path, cache: Path, k: int, progress: bool):
     """(keypoints, meta) of one video at 15 fps: from the cache, or tracked (resumable)."""
-    from gesturegen.data.video_track import track_video
-    from gesturegen.writers import read_keypoints, write_keypoints
-
     path = cache / f"{k:02d}-{video.stem}.npz"
     size = video.stat().st_size
     if path.is_file():
@@ -53,8 +53,6 @@ def import_videos(videos, out_dir, speaker: str, overwrite: bool = False,
     clip is reported and skipped; the import fails only if none does. The tracks are kept in
     `<speaker>/tracks/` (gesturegen NPZ, at the video's size) for `gesturegen render`.
     """
-    from gesturegen.data.generate import check_target, finish_dataset
-
     check_speaker(speaker)
     videos = [Path(v) for v in videos]
     if not videos:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +39,6 @@ def import_mediapipe():
 def _native_stderr_muted(muted: bool = True):
     """Point fd 2 at /dev/null, where mediapipe's C++ side logs its page of start-up warnings
     (from its own threads, at any time); yield a stream to the real stderr for our progress."""
-    import sys
-
     if not muted:
         yield sys.stderr
         return

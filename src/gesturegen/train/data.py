@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gesturegen import audio, skeleton
+from gesturegen.data.sdt import load_split
+from gesturegen.data.stats import load_stats
 from gesturegen.frontend import CLIP_AUDIO, CLIP_FRAMES
 
 MEL_FRAMES = CLIP_AUDIO // audio.HOP_LENGTH + 1  # 427 mel frames per clip
@@ -53,8 +55,6 @@ def pose_targets(pose: np.ndarray, mean, std, hierarchical: bool) -> np.ndarray:
 def _read_split(speaker_dir: str, split: str):
     """Yield (pose, audio, pose_fn) of every usable clip of a split (the data package's reader;
     clips with undetected keypoints are left out there)."""
-    from gesturegen.data.sdt import load_split
-
     clips = load_split(speaker_dir, split)
     for pose, wave, name in zip(clips["pose"], clips["audio"], clips["pose_fn"]):
         yield pose, wave, name
@@ -114,6 +114,4 @@ def load_clips(speaker_dir, split: str, stats: dict, hierarchical: bool,
 
 def load_speaker_stats(speaker_dir) -> dict:
     """The speaker's stats.json as the data package reads it."""
-    from gesturegen.data.stats import load_stats
-
     return load_stats(os.fspath(speaker_dir))

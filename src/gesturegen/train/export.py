@@ -19,7 +19,8 @@ from torch import nn
 
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, FTD_ENCODER_FILE,
                                GENERATOR_FILE, TEMPLATES_FILE, ModelConfig, bundle_hashes,
-                               default_anchor, model_card)
+                               default_anchor)
+from gesturegen.card import model_card
 from gesturegen.files import replace_dir, temp_name
 from gesturegen.sessions import cached_sha256, session_options, write_optimized
 from gesturegen.skeleton import to_global

@@ -27,6 +27,7 @@ import torch
 
 from gesturegen.config import ModelConfig, default_anchor
 from gesturegen.skeleton import to_global
+from gesturegen.train.export import write_bundle
 from gesturegen.train.models import PRESETS, build_generator, build_template_vae
 
 GEN_PREFIXES = ("module.netG.", "netG.")
@@ -304,8 +305,6 @@ def import_sdt(ckpt, speaker: str, stats, out_dir, vae_ckpt=None, hierarchical=N
     `hierarchical` None reads the pose form from `config` (the reference's .yaml) or, without
     one, from the checkpoint (a template-free BN generator is the S2G config: global form).
     """
-    from gesturegen.train.export import write_bundle
-
     state = load_state_dict(ckpt)
     gen, templates = generator_from_state(state, ckpt)
     hierarchical, form_source = _pose_form(hierarchical, config, gen)

@@ -15,7 +15,7 @@ from gesturegen.train import data as tdata
 from gesturegen.train import runs
 from gesturegen.train.audio2body import Audio2BodyNet
 from gesturegen.train.discriminator import MotionGAN
-from gesturegen.train.models import num_parameters
+from gesturegen.train.models import build_generator, build_template_vae, num_parameters
 from gesturegen.train.moglow import MoGlowNet
 from gesturegen.train.recipes import GeneratorNet, VAENet
 from gesturegen.train.setup import (DEFAULT_EPOCHS, TrainOptions, check_new_run_dir, check_options,
@@ -78,8 +78,6 @@ def _vae_templates(o: TrainOptions, train_set):
 
 def _build(o: TrainOptions, train_set):
     """(net, model, vae or None, vae config or None): the module this recipe trains."""
-    from gesturegen.train.models import build_generator, build_template_vae
-
     torch.manual_seed(o.seed)  # same initial weights on every rank and every rerun
     if o.recipe in BASELINE_NETS:
         net = BASELINE_NETS[o.recipe](o.preset, train_set)
@@ -219,7 +217,7 @@ class _Trainer:
             runs.write_json(runs.config_path(o.out), config)
         self.wrapped = self.net
         if dist.world > 1:
-            from torch.nn.parallel import DistributedDataParallel as DDP
+            from torch.nn.parallel import DistributedDataParallel as DDP  # only under torchrun
 
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.wrapped = DDP(self.net, device_ids=ids)
@@ -325,7 +323,7 @@ def _reduce(losses: dict, dist) -> dict:
 
 
 def _progress(total: int, initial: int, quiet: bool):
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
     return tqdm(total=total, initial=initial, disable=quiet, file=sys.stderr,
                 desc="train", unit="step", dynamic_ncols=True, leave=True)

@@ -75,7 +75,7 @@ def speech_feeds(cfg: ModelConfig, paths, count: int = CALIBRATION_CLIPS, seed: 
 def _to_bf16(src, dst) -> None:
     """Store large float weights as bfloat16 (half the file) with a Cast back to float32;
     onnxruntime folds the casts at load, so compute stays fp32."""
-    import onnx
+    import onnx  # lazily: slow to import, needed only here
     from onnx import helper, numpy_helper
 
     model = onnx.load(str(src))
@@ -100,7 +100,7 @@ def _to_bf16(src, dst) -> None:
 def _int8_convs(onnx_path) -> list[str]:
     """The Conv nodes worth int8: the audio encoder's Conv2d layers (4-D weights, 97 % of
     the work) but the first FP32_CONV2D; the 1D UNet's convs stay fp32."""
-    import onnx
+    import onnx  # lazily: slow to import, needed only here
 
     graph = onnx.load(str(onnx_path)).graph
     ndim = {i.name: len(i.dims) for i in graph.initializer}
@@ -119,6 +119,7 @@ def quantize_generator(src, dst, kind: str, cfg: ModelConfig, calibration=None) 
         return _to_bf16(src, dst)
     if kind != "int8":
         raise ValueError(f"unknown quantization {kind!r}; use none, int8 or bf16")
+    # lazily: slow to import, needed only here
     from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod,
                                           QuantFormat, QuantType, quantize_static)
     from onnxruntime.quantization.shape_inference import quant_pre_process

@@ -111,7 +111,7 @@ def init_distributed(device_name: str) -> Dist:
     device = resolve_device(device_name, local_rank)
     if world <= 1:
         return Dist(device=device)
-    import torch.distributed as dist
+    import torch.distributed as dist  # only under torchrun
 
     if not dist.is_initialized():
         backend = "nccl" if device.type == "cuda" else "gloo"
