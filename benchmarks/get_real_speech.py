@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from gesturegen.audio import SAMPLE_RATE, load_audio
-from gesturegen.writers import atomic_path
+from gesturegen.files import atomic_path
 
 ALLISON = "usr/share/asterisk/sounds/en_US_f_Allison/"
 LIBRIVOX = "test/data/librivox/sense_and_sensibility_01_austen_64kb-"

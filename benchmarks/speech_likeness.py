@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import CLIP_SAMPLES, SAMPLE_RATE, load_audio, mel_spectrogram
-from gesturegen.data.generate import AUDIO_EXTENSIONS, make_synthetic
+from gesturegen.audio import (AUDIO_SUFFIXES, CLIP_SAMPLES, SAMPLE_RATE, load_audio,
+                              mel_spectrogram)
+from gesturegen.data.generate import make_synthetic
 from gesturegen.data.sdt import SPLITS, load_split
 
 SOURCES = {"babble": ("babble", False), "espeak": ("espeak", False), "tts": ("tts", False),
@@ -41,7 +42,7 @@ def profile(waves) -> tuple[np.ndarray, np.ndarray]:
 
 def real_groups(folder: Path) -> dict[str, list[np.ndarray]]:
     groups = {"real wideband": [], "real phone": []}
-    for path in sorted(p for p in folder.iterdir() if p.suffix.lower() in AUDIO_EXTENSIONS):
+    for path in sorted(p for p in folder.iterdir() if p.suffix.lower() in AUDIO_SUFFIXES):
         wave = load_audio(path)
         spec = np.abs(np.fft.rfft(wave)) ** 2
         high = spec[np.fft.rfftfreq(wave.size, 1 / SAMPLE_RATE) > 4000].sum() / spec.sum()

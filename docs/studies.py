@@ -134,10 +134,10 @@ def torch_row(args, vae_bundle, name: str) -> dict:
 def _run_stats(config, data):
     """(mean, std, hierarchical) the run normalised its poses with."""
     from gesturegen.data.stats import load_stats
-    from gesturegen.train.data import pose_stats
+    from gesturegen.train.data import form_stats
 
     hier = bool(config.get("hierarchical", True))
-    mean, std = pose_stats(config.get("stats") or load_stats(data), hier)
+    mean, std = form_stats(config.get("stats") or load_stats(data), hier)
     return mean, std, hier
 
 

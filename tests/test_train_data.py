@@ -7,7 +7,7 @@ import pytest
 
 from gesturegen import audio, skeleton
 from gesturegen.data.stats import load_stats
-from gesturegen.train.data import CLIP_AUDIO, MEL_FRAMES, crop_pad, load_clips, pose_stats
+from gesturegen.train.data import CLIP_AUDIO, MEL_FRAMES, crop_pad, load_clips, form_stats
 from test_train_fixtures import one_torch_thread, tiny_speaker, write_speaker  # noqa: F401
 
 BUNDLE = os.path.join(os.path.dirname(__file__), "fixtures", "tiny_bundle")
@@ -62,7 +62,7 @@ def test_targets_invert_to_the_neck_relative_pose(tiny_speaker, hierarchical):
     stats = load_stats(tiny_speaker)
     clips = load_clips(tiny_speaker, "train", stats, hierarchical=hierarchical)
     assert clips.poses.shape == (12, 64, 2, 121) and clips.poses.dtype == np.float32
-    mean, std = pose_stats(stats, hierarchical)
+    mean, std = form_stats(stats, hierarchical)
     rel = skeleton.denormalize(clips.poses[0], mean, std)
     if hierarchical:
         rel = skeleton.to_global(rel)
@@ -84,6 +84,6 @@ def test_fingerprint_follows_the_clips(tmp_path):
 def test_bad_statistics_are_refused():
     stats = {"hierarchical": {"mean": [0.0] * 242, "std": [0.0] * 242}}
     with pytest.raises(ValueError, match="std"):
-        pose_stats(stats, True)
+        form_stats(stats, True)
     with pytest.raises(ValueError, match="relative"):
-        pose_stats(stats, False)
+        form_stats(stats, False)

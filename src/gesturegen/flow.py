@@ -14,6 +14,7 @@ import numpy as np
 
 from gesturegen import audio
 from gesturegen.config import FLOW_FEATURES_FILE
+from gesturegen.frontend import pad_or_trim
 
 FEATURES_FILE = FLOW_FEATURES_FILE  # the name lives with the other bundle files
 FLOW_KEYS = ("steps", "lstm_layers", "hidden", "pose_context", "audio_past", "audio_future",
@@ -71,9 +72,7 @@ class FlowSampler:
         frames = audio.num_frames(len(wave), sample_rate, fps)
         need = max(frames, min_frames)  # short audio: padded with silence, as the runtime does
         usable = need * sample_rate // fps
-        if len(wave) < usable:
-            wave = np.pad(wave, (0, usable - len(wave)))
-        mel = audio.mel_spectrogram(wave[:usable])[None]
+        mel = audio.mel_spectrogram(pad_or_trim(wave, usable))[None]
         seed = 0 if seed is None else int(seed)
         eps = latent_noise(seed, need, self.f["pose_channels"], temperature)
         poses = self.sample_poses(mel, need, eps)[:frames]

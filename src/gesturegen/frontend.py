@@ -49,6 +49,15 @@ def check_mono(audio) -> np.ndarray:
     return wave
 
 
+def pad_or_trim(wave, length: int) -> np.ndarray:
+    """A float32 wave cropped, or zero-padded at the end, to `length` samples (the
+    reference's crop_pad_audio; the runtime's padding of short input with silence)."""
+    wave = np.asarray(wave, dtype=np.float32)
+    if wave.size >= length:
+        return wave[:length]
+    return np.pad(wave, (0, length - wave.size))
+
+
 def num_frames(n_samples: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> int:
     """Pose frames for n_samples of audio: floor(n * fps / sr), in integers (no float error)."""
     return int(n_samples) * int(fps) // int(sample_rate)

@@ -12,6 +12,7 @@ from gesturegen import audio, flow, skeleton, templates
 from gesturegen.audio import read_wave
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig, check_hashes)
+from gesturegen.frontend import pad_or_trim
 # Re-exported: callers have always found the resolver here.
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
@@ -133,9 +134,8 @@ class Model:
         cfg = self.config
         need = max(frames, cfg.window.min_frames)
         usable = need * cfg.sample_rate // int(cfg.fps)  # reference crop: int(F * sr / fps)
-        if len(wave) < usable:  # short input: pad with silence, keep the first `frames`
-            wave = np.pad(wave, (0, usable - len(wave)))
-        feeds = {"mel": audio.mel_spectrogram(wave[:usable])[None],
+        # short input is padded with silence (the first `frames` are kept)
+        feeds = {"mel": audio.mel_spectrogram(pad_or_trim(wave, usable))[None],
                  "num_frames": np.array([need], dtype=np.int64)}
         if "template" in self._inputs:
             feeds["template"] = np.asarray(vector, dtype=np.float32).reshape(1, -1)

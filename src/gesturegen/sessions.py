@@ -61,7 +61,7 @@ def write_optimized(onnx_path, options, source_sha256: str) -> Path:
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.optimized_model_filepath = str(tmp)
     try:
-        ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+        open_session(onnx_path, options)
         os.replace(tmp, opt)
     finally:
         if tmp.exists():
@@ -104,6 +104,13 @@ def session_options(threads: int | None):
     return opts
 
 
+def open_session(path, options):
+    """The one place an onnxruntime session is made: `path` on the CPU with `options`."""
+    import onnxruntime as ort  # lazily, as session_options
+
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
 @lru_cache(maxsize=16)
 def _session(path: str, mtime_ns: int, threads: int | None):
     import onnxruntime as ort  # lazily, as above
@@ -113,11 +120,11 @@ def _session(path: str, mtime_ns: int, threads: int | None):
     if opt is not None:  # optimised at export for this CPU: skip re-optimising every start
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
         try:
-            return ort.InferenceSession(str(opt), opts, providers=["CPUExecutionProvider"])
+            return open_session(opt, opts)
         except Exception:  # a damaged optimised file: the plain graph below still works
             opts = session_options(threads)
     try:
-        return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+        return open_session(path, opts)
     except Exception as e:  # onnxruntime raises its own exception types
         raise RuntimeError(f"{path}: onnxruntime cannot load this model ({e}); the bundle may "
                            f"be damaged or need a newer onnxruntime") from e

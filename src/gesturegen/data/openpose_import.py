@@ -13,6 +13,7 @@ import numpy as np
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS, SAMPLE_RATE, ffmpeg_exe, load_audio
 from gesturegen.data import sdt
 from gesturegen.data.generate import check_target, finish_dataset
+from gesturegen.frontend import pad_or_trim
 from gesturegen.skeleton import channels_first
 from gesturegen.writers import read_keypoints
 
@@ -182,8 +183,7 @@ def write_recording(speaker_dir: Path, speaker: str, rec: dict, prefix: str,
     rows = []
     for split, start in rec["clips"]:
         a0 = round(start * SAMPLE_RATE / FPS)
-        piece = wave[a0:a0 + CLIP_SAMPLES]
-        piece = np.pad(piece, (0, CLIP_SAMPLES - piece.size))
+        piece = pad_or_trim(wave[a0:a0 + CLIP_SAMPLES], CLIP_SAMPLES)
         pose_fn = f"clips/{speaker}-{prefix}{start:06d}.npz"
         sdt.write_clip(speaker_dir / pose_fn, pose[start:start + CLIP_FRAMES], piece)
         rows.append({"dataset": split, "start": start, "end": start + CLIP_FRAMES,

@@ -12,6 +12,7 @@ import numpy as np
 
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS
 from gesturegen.files import atomic_path
+from gesturegen.frontend import pad_or_trim
 from gesturegen.skeleton import KEEP_122, NUM_KEYPOINTS, frames_major
 
 CSV_NAME = "processed_137.csv"
@@ -83,10 +84,7 @@ def _fit_pose(pose: np.ndarray, path) -> np.ndarray:
 
 def _fit_audio(audio: np.ndarray, path) -> np.ndarray:
     """Crop or zero-pad to CLIP_SAMPLES, as the reference's crop_pad_audio."""
-    audio = np.asarray(audio, dtype=np.float32).reshape(-1)
-    if audio.size >= CLIP_SAMPLES:
-        return audio[:CLIP_SAMPLES]
-    return np.pad(audio, (0, CLIP_SAMPLES - audio.size))
+    return pad_or_trim(np.asarray(audio, dtype=np.float32).reshape(-1), CLIP_SAMPLES)
 
 
 def read_clip(path, audio: bool = True) -> tuple[np.ndarray, np.ndarray | None]:

@@ -20,29 +20,12 @@ from gesturegen.skeleton import BODY, FACE, HAND_LEFT, HAND_RIGHT, NUM_KEYPOINTS
 # 21 (116..136), in pixels, with c = 0 and x = y = 0 for a missing point, as OpenPose writes.
 
 # ---- BODY_25 from the 33 BlazePose landmarks ----------------------------------------------
-# BODY_25 index: BlazePose index. BlazePose names in the comments (its sides are the person's).
+# BODY_25 index: BlazePose index (BlazePose's sides are the person's), by name in the comments.
 BODY25_FROM_POSE = {
-    0: 0,    # Nose            <- nose
-    2: 12,   # RShoulder       <- right_shoulder
-    3: 14,   # RElbow          <- right_elbow
-    4: 16,   # RWrist          <- right_wrist
-    5: 11,   # LShoulder       <- left_shoulder
-    6: 13,   # LElbow          <- left_elbow
-    7: 15,   # LWrist          <- left_wrist
-    9: 24,   # RHip            <- right_hip
-    10: 26,  # RKnee           <- right_knee
-    11: 28,  # RAnkle          <- right_ankle
-    12: 23,  # LHip            <- left_hip
-    13: 25,  # LKnee           <- left_knee
-    14: 27,  # LAnkle          <- left_ankle
-    15: 5,   # REye            <- right_eye (the centre; 4 and 6 are its inner/outer corners)
-    16: 2,   # LEye            <- left_eye
-    17: 8,   # REar            <- right_ear
-    18: 7,   # LEar            <- left_ear
-    19: 31,  # LBigToe         <- left_foot_index (the tip of the foot)
-    21: 29,  # LHeel           <- left_heel
-    22: 32,  # RBigToe         <- right_foot_index
-    24: 30,  # RHeel           <- right_heel
+    0: 0, 2: 12, 3: 14, 4: 16, 5: 11, 6: 13, 7: 15,  # nose; R, L shoulder, elbow, wrist
+    9: 24, 10: 26, 11: 28, 12: 23, 13: 25, 14: 27,  # R hip, knee, ankle; L hip, knee, ankle
+    15: 5, 16: 2, 17: 8, 18: 7,  # R eye (its centre; 4 and 6 are its corners), L eye; R, L ear
+    19: 31, 21: 29, 22: 32, 24: 30,  # L big toe (left_foot_index: its tip), L heel; R likewise
 }
 # BODY_25 points BlazePose has no landmark for, made as the midpoint of two landmarks.
 BODY25_MIDPOINTS = {

@@ -130,15 +130,20 @@ def build_audio2body(preset="sdt") -> Audio2Body:
     return Audio2Body(preset)
 
 
-class Audio2BodyNet(nn.Module):
+class BaselineNet(nn.Module):
+    """A baseline's training wrapper around its model (the loop's interface; no templates)."""
+
+    templates = None
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+
+class Audio2BodyNet(BaselineNet):
     """The training wrapper: MSE of the PCA coefficients against the target's projection."""
 
     kind = "audio2body"
-    templates = None
-
-    def __init__(self, model: Audio2Body):
-        super().__init__()
-        self.model = model
 
     @classmethod
     def build(cls, preset, train_set) -> "Audio2BodyNet":

@@ -11,17 +11,14 @@ import numpy as np
 from gesturegen import audio, skeleton
 from gesturegen.data.sdt import load_split
 from gesturegen.data.stats import load_stats
-from gesturegen.frontend import CLIP_AUDIO, CLIP_FRAMES
+from gesturegen.frontend import CLIP_AUDIO, CLIP_FRAMES, pad_or_trim
 
 MEL_FRAMES = CLIP_AUDIO // audio.HOP_LENGTH + 1  # 427 mel frames per clip
 
 
 def crop_pad(wave: np.ndarray, length: int = CLIP_AUDIO) -> np.ndarray:
-    """Crop or zero-pad a wave to `length` samples (the reference's crop_pad_audio)."""
-    wave = np.asarray(wave, dtype=np.float32)
-    if wave.size >= length:
-        return wave[:length]
-    return np.pad(wave, (0, length - wave.size))
+    """Crop or zero-pad a wave to `length` samples [default: a training clip's 68266]."""
+    return pad_or_trim(wave, length)
 
 
 def clip_features(wave: np.ndarray) -> np.ndarray:
@@ -29,7 +26,7 @@ def clip_features(wave: np.ndarray) -> np.ndarray:
     return audio.mel_spectrogram(crop_pad(wave))
 
 
-def pose_stats(stats: dict, hierarchical: bool, where: str = "stats.json"):
+def form_stats(stats: dict, hierarchical: bool, where: str = "stats.json"):
     """(mean, std) of shape (2, 121) for the chosen pose form, checked."""
     key = "hierarchical" if hierarchical else "relative"
     try:
@@ -82,7 +79,7 @@ def load_clips(speaker_dir, split: str, stats: dict, hierarchical: bool,
                allow_empty: bool = False) -> ClipSet:
     """Read a split, check each clip, and precompute features and targets once."""
     speaker_dir = os.fspath(speaker_dir)
-    mean, std = pose_stats(stats, hierarchical, os.path.join(speaker_dir, "stats.json"))
+    mean, std = form_stats(stats, hierarchical, os.path.join(speaker_dir, "stats.json"))
     mels, poses, names = [], [], []
     for pose, wave, name in _read_split(speaker_dir, split):
         where = os.path.join(speaker_dir, name)

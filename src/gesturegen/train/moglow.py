@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from gesturegen.train.audio2body import N_MFCC, MFCCFrontEnd
+from gesturegen.train.audio2body import N_MFCC, BaselineNet, MFCCFrontEnd
 from gesturegen.train.models import NUM_LANDMARKS, POSE_CHANNELS, get_preset
 
 K_STEPS = 16  # flow steps (StyleGestures Glow.K)
@@ -234,15 +234,10 @@ def build_moglow(preset="sdt") -> MoGlow:
     return MoGlow(preset)
 
 
-class MoGlowNet(nn.Module):
+class MoGlowNet(BaselineNet):
     """The training wrapper: NLL with pose-context dropout, Noam warm-up, gradient clipping."""
 
     kind = "moglow"
-    templates = None
-
-    def __init__(self, model: MoGlow):
-        super().__init__()
-        self.model = model
 
     @classmethod
     def build(cls, preset, train_set) -> "MoGlowNet":

@@ -11,13 +11,12 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort  # the checks run the exported graphs; training has the runtime too
 import torch
 from torch import nn
 
 from gesturegen import audio
 from gesturegen.config import DECODER_FILE, ENCODER_FILE
-from gesturegen.sessions import session_options
+from gesturegen.sessions import open_session, session_options
 
 OPSET = 18
 PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
@@ -94,8 +93,7 @@ def random_feeds(seconds: float, dim: int, seed: int) -> dict:
 
 def session(path):
     """A plain CPU onnxruntime session of a graph being checked."""
-    return ort.InferenceSession(str(path), session_options(None),
-                                providers=["CPUExecutionProvider"])
+    return open_session(path, session_options(None))
 
 
 def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> dict:
