@@ -41,3 +41,23 @@ def test_data_order_is_a_function_of_seed_and_epoch():
                                                    for s in range(3, 6)), [])
     r0, r1 = _Order(10, 2, 1, 0, 2), _Order(10, 2, 1, 1, 2)  # two ranks: disjoint shards
     assert not set(r0.batch_at(0).tolist()) & set(r1.batch_at(0).tolist())
+
+
+def test_vae_kl_weight_scales_only_the_kl_term():
+    from gesturegen.train.models import build_template_vae
+    from gesturegen.train.recipes import LAMBDA_VAE_KL, VAENet
+    from gesturegen.train.setup import check_options
+
+    torch.manual_seed(0)
+    vae = build_template_vae("tiny", norm="BN", code_dim=4)
+    poses = torch.randn(2, 64, 2, 121)
+    out = VAENet(vae)(None, poses, None)
+    default = VAENet(vae).losses(out, poses)[1]
+    assert VAENet(vae).kl_weight == LAMBDA_VAE_KL  # the reference's weight unless asked
+    light = VAENet(vae, kl_weight=0.01).losses(out, poses)[1]
+    assert float(light["kl"]) == pytest.approx(float(default["kl"]))
+    assert float(light["loss"]) == pytest.approx(float(light["l1"] + 0.01 * light["kl"]), rel=1e-6)
+    for bad in (TrainOptions(recipe="vae", data="d", out="o", lr=1e-4, kl_weight=-1.0),
+                TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, kl_weight=0.01)):
+        with pytest.raises(ValueError, match="--kl-weight"):
+            check_options(bad)

@@ -55,11 +55,14 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--motion-loss", type=float, default=0.0, show_default=True,
               help="Weight of an L1 on frame velocities and accelerations added to the "
                    "paper's loss (keeps the motion's speed; 0 = the paper's loss).")
+@click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
+              help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
+                   "the reference's].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, quiet):
+          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -80,7 +83,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         motion_gan=motion_gan, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
-        quiet=quiet)
+        kl_weight=kl_weight, quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

@@ -86,7 +86,7 @@ def _build(o: TrainOptions, train_set):
         return net, net.model, None, None
     if o.recipe == "vae":
         vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim)
-        return VAENet(vae), vae, None, None
+        return VAENet(vae, o.kl_weight), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
                           template=kind)

@@ -89,14 +89,16 @@ class GeneratorNet(nn.Module):
 
 
 class VAENet(nn.Module):
-    """The template VAE trained to reconstruct pose clips (L1 + 0.1 KL)."""
+    """The template VAE trained to reconstruct pose clips (L1 + kl_weight KL, 0.1 as the
+    reference; a smaller weight lets the code carry more of a clip's motion)."""
 
     kind = "vae-train"
     templates = None
 
-    def __init__(self, vae):
+    def __init__(self, vae, kl_weight: float | None = None):
         super().__init__()
         self.model = vae
+        self.kl_weight = LAMBDA_VAE_KL if kl_weight is None else float(kl_weight)
 
     def forward(self, mel, poses, index, noise=None):
         mu, logvar = self.model.encoder(poses)
@@ -108,7 +110,7 @@ class VAENet(nn.Module):
         recon, mu, logvar = (t.float() for t in out)
         l1 = F.l1_loss(recon, poses)
         kl = 0.5 * (-logvar + mu ** 2 + torch.exp(logvar) - 1).mean()
-        loss = LAMBDA_REG * l1 + LAMBDA_VAE_KL * kl
+        loss = LAMBDA_REG * l1 + self.kl_weight * kl
         return loss, {"l1": l1, "kl": kl, "loss": loss}
 
     @torch.no_grad()

@@ -49,6 +49,7 @@ class TrainOptions:
     quiet: bool = False
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
     motion_loss: float = 0.0  # weight of the velocity + acceleration L1 (0: the paper's loss)
+    kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
 
 
 def recipe_defaults(o: TrainOptions) -> TrainOptions:
@@ -82,6 +83,10 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
     if not o.motion_loss >= 0:
         raise ValueError(f"--motion-loss must be 0 or more, got {o.motion_loss}")
+    if o.kl_weight is not None and not o.kl_weight >= 0:
+        raise ValueError(f"--kl-weight must be 0 or more, got {o.kl_weight}")
+    if o.kl_weight is not None and o.recipe != "vae":
+        raise ValueError(f"--kl-weight goes with --recipe vae, not {o.recipe}")
     if o.precision not in ("fp32", "bf16"):
         raise ValueError(f"unknown precision {o.precision!r}; use fp32 or bf16")
     if o.lr_schedule not in ("multistep", "none"):
