@@ -111,3 +111,20 @@ def test_global_pose_norm_and_bf16_options(tiny_speaker, tmp_path):
     assert cfg["hierarchical"] is False and cfg["norm"] == "BN"
     assert cfg["options"]["precision"] == "bf16"
     assert any(isinstance(m, torch.nn.BatchNorm1d) for m in model.modules())
+
+
+def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path):
+    first = tmp_path / "first"
+    train(opts(tiny_speaker, first, recipe="sdt-bp", steps=4))
+    second = tmp_path / "second"
+    train(opts(tiny_speaker, second, recipe="sdt-bp", steps=1, lr=1e-12, init=str(first)))
+    _, a, _ = load_run(first)
+    _, b, extras = load_run(second)
+    assert extras["step"] == 1  # a new run: its own step count, not the first run's
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        if pa.dtype.is_floating_point and "running" not in name:  # BN stats move without lr
+            assert torch.allclose(pa, pb, atol=1e-6), name
+    with pytest.raises(ValueError, match="--init"):  # another layout is refused, by name
+        train(opts(tiny_speaker, tmp_path / "third", recipe="regression", init=str(first)))
+    with pytest.raises(ValueError, match="--init"):
+        train(opts(tiny_speaker, tmp_path / "x", recipe="sdt-bp", init=str(tmp_path / "none")))

@@ -58,11 +58,13 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")
+@click.option("--init", type=click.Path(file_okay=False), default=None,
+              help="Start the model from this run's last weights (fine-tuning; a new run).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, quiet):
+          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, init, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -83,7 +85,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         motion_gan=motion_gan, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
-        kl_weight=kl_weight, quiet=quiet)
+        kl_weight=kl_weight, init=init, quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

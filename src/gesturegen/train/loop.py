@@ -120,6 +120,18 @@ def _state(net, optimizers, noise, vae, gan=None) -> dict:
     return state
 
 
+def _init_from(run_dir, model) -> None:
+    """Start `model` from another run's last weights (its templates, optimiser state and
+    step are not taken: this is a new run)."""
+    path = runs.last_checkpoint(run_dir)
+    try:
+        model.load_state_dict(runs.load_checkpoint(path)["model"])
+    except (KeyError, RuntimeError) as e:
+        raise ValueError(f"--init {run_dir}: its weights do not fit this run's model (same "
+                         f"recipe family, preset, norm and template dim needed; "
+                         f"{str(e).splitlines()[0]})") from e
+
+
 def _restore(path, net, optimizers, noise, gan=None) -> int:
     state = runs.load_checkpoint(path)
     if gan is not None:
@@ -198,6 +210,8 @@ class _Trainer:
             torch.distributed.barrier()
         o, self.device = self.o, dist.device
         self.net, model, self.vae, vae_cfg = _build(o, self.train_set)
+        if o.init and not o.resume:
+            _init_from(o.init, model)
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
         self.gan = MotionGAN(o.preset, o.motion_gan, o.lr, self.device) if o.motion_gan else None

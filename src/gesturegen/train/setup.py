@@ -50,6 +50,7 @@ class TrainOptions:
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
     motion_loss: float = 0.0  # weight of the velocity + acceleration L1 (0: the paper's loss)
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
+    init: str | None = None  # a run whose model weights start this one (fine-tuning)
 
 
 def recipe_defaults(o: TrainOptions) -> TrainOptions:
@@ -100,6 +101,12 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError("recipe sdt-vae needs --vae RUN, a run of `--recipe vae`")
     if o.norm is not None and o.recipe in ("audio2body", "moglow"):
         raise ValueError(f"--norm does not apply to {o.recipe} (an LSTM model without norms)")
+    if o.init and o.resume:
+        raise ValueError("--init starts a new run from another run's weights; --resume "
+                         "continues a run: give one of them")
+    if o.init and not os.path.isfile(os.path.join(runs.checkpoint_dir(o.init), "last.pt")):
+        raise ValueError(f"--init {o.init}: no run with a checkpoint there "
+                         "(checkpoints/last.pt); give a finished or interrupted run folder")
     if o.vae and o.recipe != "sdt-vae":
         raise ValueError(f"--vae only goes with --recipe sdt-vae, not {o.recipe}")
     if not o.data:
