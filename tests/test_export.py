@@ -77,7 +77,7 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
         tpl = rng.standard_normal(DIM).astype(np.float32)
         with torch.no_grad():
             ref = gen(torch.from_numpy(mel)[None], frames, torch.from_numpy(tpl)[None])
-        got = model.generate(wave, tpl)
+        got = model._run(wave, frames, tpl)  # one pass, no mirrored edges: the raw graph
         assert got.shape == (frames, 2, 121)
         assert np.abs(got - ref.numpy()[0]).max() <= 1e-4
     (out / "extra.txt").write_text("kept?")

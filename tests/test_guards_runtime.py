@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gesturegen import skeleton, templates
+from gesturegen import runtime, skeleton, templates
 from gesturegen.config import file_sha256
 from gesturegen.runtime import load_model, plan_windows
 
@@ -39,20 +39,27 @@ def _bundle(tmp_path, window=None, rows=None):
 
 
 def test_every_window_hears_its_own_audio(tmp_path):
-    """Outside the cross-fades, the long output equals each window's audio run on its own."""
+    """Outside the cross-fades, the long output equals each window's audio (with its
+    EDGE_FRAMES of context each side, mirrored past the input's ends) run on its own."""
     model = _bundle(tmp_path, window=(8.0, 2.0))
     total = 120 + 4 * 90  # frames: five 8 s windows exactly, 2 s overlap
     wave = _wave(total / FPS)
-    long_kp, _ = model.synthesize(wave, seed=3)
+    vector, _ = model.resolve_template(seed=3)
+    long_poses = model.generate(wave, vector)
+    edge = runtime.EDGE_FRAMES
+    padded = np.pad(wave, edge * SR // FPS, mode="reflect")  # the input with its mirrors
     plan = plan_windows(total, 120, 30, 3)
-    assert len(long_kp) == total and len(plan) == 5
+    assert len(long_poses) == total and len(plan) == 5
     for i, (s, e) in enumerate(plan):
-        alone, _ = model.synthesize(wave[s * SR // FPS:e * SR // FPS], seed=3)
-        assert len(alone) == e - s
+        heard = padded[s * SR // FPS:(e + 2 * edge) * SR // FPS]  # [s - edge, e + edge)
+        alone = model._run(heard, e - s + 2 * edge, vector)[edge:edge + e - s]
         lo = plan[i - 1][1] if i else s  # after the fade with the window before
         hi = plan[i + 1][0] if i + 1 < len(plan) else e  # before the fade with the next one
-        np.testing.assert_allclose(long_kp[lo:hi], alone[lo - s:hi - s], atol=1e-3,
+        np.testing.assert_allclose(long_poses[lo:hi], alone[lo - s:hi - s], atol=1e-5,
                                    err_msg=f"window {i} ({s}..{e})")
+        shifted = model._run(padded[(s + 3) * SR // FPS:(e + 3 + 2 * edge) * SR // FPS],
+                             e - s + 2 * edge, vector)[edge:edge + e - s]
+        assert np.abs(shifted[lo - s:hi - s] - long_poses[lo:hi]).max() > 1e-3  # can fail
 
 
 def test_template_index_zero_is_row_zero_not_a_seed(tmp_path):

@@ -118,7 +118,7 @@ def test_import_bp_bundle_matches_torch(tmp_path):
     mel = audio.mel_spectrogram(wave[:frames * 16000 // 15])
     with torch.no_grad():
         ref = gen(torch.from_numpy(mel)[None], frames, mu[5:6]).numpy()[0]
-    got = model.generate(wave, model.templates[5])
+    got = model._run(wave, frames, model.templates[5])  # one pass: the raw graph
     assert got.shape == ref.shape == (frames, 2, 121)
     assert np.abs(got - ref).max() <= 1e-4
     kp, meta = model.synthesize(wave, template_index=5)

@@ -9,6 +9,7 @@ import pytest
 
 from gesturegen import runtime
 from gesturegen.runtime import crossfade_into, load_model, plan_windows
+from gesturegen.windows import MAX_FADE_GAIN
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 
@@ -57,24 +58,40 @@ def _gliding_tone(seconds, seed=0):
     return (tone + 0.01 * rng.standard_normal(n)).astype(np.float32)
 
 
-def _join_and_inside_speeds(model, wave):
+def _worst_join(model, wave, monkeypatch):
+    """Largest ratio, over the frames where two windows are joined, of the output's speed
+    to what the fade can give without a seam: MAX_FADE_GAIN times the faster window's own
+    speed there, plus the windows' largest disagreement per point spread over the overlap by the
+    linear fade and its mid-fade bump (slope up to 1 + pi over the overlap's length)."""
+    chunks = {}
+    run = runtime.Model._run_window
+
+    def recording(self, wave_, start, stop, vector):
+        chunks[start] = run(self, wave_, start, stop, vector)
+        return chunks[start]
+
+    monkeypatch.setattr(runtime.Model, "_run_window", recording)
     kp, _ = model.synthesize(wave, seed=3)
+    monkeypatch.setattr(runtime.Model, "_run_window", run)
     assert len(kp) == len(wave) * 15 // 16000
     plan = plan_windows(len(kp), 120, 30, 3)
-    assert len(plan) >= 6
-    speed = np.linalg.norm(np.diff(kp[:, :, :2], axis=0), axis=-1).mean(axis=1)  # px/frame
-    joins = set()
+    assert len(plan) >= 6 and sorted(chunks) == [s for s, _ in plan]
+    poses = model.generate(wave, model.resolve_template(seed=3)[0])
+    speed = lambda x: np.abs(np.diff(x, axis=0)).mean(axis=(1, 2))  # noqa: E731
+    worst = 0.0
     for (s0, e0), (s1, e1) in zip(plan, plan[1:]):
-        joins.update(range(s1 - 1, e0))  # every step inside and at the edges of the cross-fade
-    inside = [i for i in range(len(speed)) if i not in joins]
-    return speed[sorted(joins)].max(), np.percentile(speed[inside], 99)
+        a, b = chunks[s0][s1 - s0:e0 - s0], chunks[s1][:e0 - s1]  # both over [s1, e0)
+        fade = (1 + np.pi) * np.abs(b - a).max(axis=0).mean() / (e0 - s1)
+        own = MAX_FADE_GAIN * np.maximum(speed(a), speed(b)) + fade
+        out = speed(poses[s1:e0])
+        worst = max(worst, float((out / np.maximum(own, 1e-6)).max()))
+    return worst
 
 
 def test_window_joins_have_no_seam(tmp_path, monkeypatch):
     model = _short_window_bundle(tmp_path, seconds=8.0, overlap=2.0)
     wave = _gliding_tone(60.0)
-    worst_join, p99_inside = _join_and_inside_speeds(model, wave)
-    assert worst_join <= p99_inside, (worst_join, p99_inside)
+    assert _worst_join(model, wave, monkeypatch) <= 1.0
 
     # Control: cutting halfway through the overlap instead of fading does show a seam here,
     # so the check above can fail.
@@ -83,8 +100,7 @@ def test_window_joins_have_no_seam(tmp_path, monkeypatch):
         out[start + half:start + len(chunk)] = chunk[half:]
 
     monkeypatch.setattr(runtime, "crossfade_into", hard_cut)
-    worst_cut, _ = _join_and_inside_speeds(model, wave)
-    assert worst_cut > p99_inside
+    assert _worst_join(model, wave, monkeypatch) > 1.0
 
 
 def test_audio_shorter_than_a_window_is_one_pass(tmp_path):

@@ -23,6 +23,7 @@ STREAM_SECONDS = 600  # s; longer files are read block-wise so a 1 h file stays 
 BLOCK_SECONDS = 30  # s of source audio per block when streaming
 EXAMPLE_CLIP_STD = 8.0  # normalized example poses are clipped to +-8 std
 MAX_AMPLITUDE = 1e3  # |sample| above this is not speech and overflows the float32 mel
+EDGE_FRAMES = 9  # frames of mirrored audio run past each end of the input, then cut (0.6 s)
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "find_models", "model_search_path", "plan_windows", "crossfade_into"]
@@ -338,6 +339,25 @@ class Model:
                              f"Inf poses for this audio; check the input and the bundle")
         return poses
 
+    def _run_window(self, wave: np.ndarray, start: int, stop: int, vector) -> np.ndarray:
+        """Frames [start, stop) from one pass over [start - EDGE_FRAMES, stop + EDGE_FRAMES),
+        then cut: the UNet's zero padding disturbs a pass's outermost frames (the wrists
+        moved 2-3x their median speed in the last 2-3), so those frames fall outside the
+        window. Around a window is the input's own audio; past the input's ends, its mirror
+        (keeping the speech or the silence it starts and ends with)."""
+        cfg = self.config
+        fps, sr = int(cfg.fps), cfg.sample_rate
+        pad, frames = EDGE_FRAMES * sr // fps, stop - start
+        a, b = start * sr // fps, stop * sr // fps
+        if len(wave) <= pad or (EDGE_FRAMES * sr) % fps:  # too short to mirror: as it is
+            return self._run(wave[a:], frames, vector)
+        before = wave[a - pad:a] if a >= pad else np.concatenate([wave[pad - a:0:-1], wave[:a]])
+        rest = len(wave) - b  # samples after the window
+        after = wave[b:b + pad] if rest >= pad else np.concatenate(
+            [wave[b:], wave[-2:-(pad - rest) - 2:-1]])
+        seg = np.concatenate([before, wave[a:b], after])
+        return self._run(seg, frames + 2 * EDGE_FRAMES, vector)[EDGE_FRAMES:EDGE_FRAMES + frames]
+
     def generate(self, wave: np.ndarray, vector, progress: bool = False) -> np.ndarray:
         """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long."""
         cfg = self.config
@@ -347,7 +367,7 @@ class Model:
         windows = plan_windows(total, int(round(cfg.window.seconds * fps)),
                                int(round(cfg.window.overlap * fps)), align)
         if len(windows) == 1:
-            return self._run(wave, total, vector)
+            return self._run_window(wave, 0, total, vector)
         out = np.empty((total, 2, cfg.num_landmarks), dtype=np.float32)
         bar = None
         if progress:
@@ -356,8 +376,7 @@ class Model:
             bar = tqdm(total=len(windows), unit="window", file=sys.stderr, leave=False)
         prev_end = 0
         for start, stop in windows:
-            a = start * sr // fps
-            chunk = self._run(wave[a:], stop - start, vector)
+            chunk = self._run_window(wave, start, stop, vector)
             crossfade_into(out, chunk, start, prev_end)
             prev_end = stop
             if bar is not None:
