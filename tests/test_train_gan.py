@@ -38,6 +38,25 @@ def test_discriminator_scores_motion_only():
     assert not torch.allclose(d(poses * 2), scores, atol=1e-3)
 
 
+def test_pose_discriminator_sees_where_the_body_is():
+    torch.manual_seed(0)
+    d = MotionDiscriminator("tiny", on="pose").eval()
+    poses = torch.randn(2, 64, 2, 121)
+    assert d(poses).shape == (2, 16)  # 64 poses -> /2 -> /2 -> k3 -> k3
+    assert not torch.allclose(d(poses + 3.0), d(poses), atol=1e-3)  # an offset is seen
+    with pytest.raises(ValueError, match="motion, pose"):
+        MotionDiscriminator("tiny", on="velocity")
+
+
+def test_gan_on_pose_trains_and_is_recorded(tiny_speaker, tmp_path):
+    run = tmp_path / "pose-gan"
+    r = cli("train", "--recipe", "sdt-bp", "--data", tiny_speaker, "-o", run, "--steps", 2,
+            "--motion-gan", 0.1, "--gan-on", "pose", *TINY)
+    assert r.exit_code == 0, r.output
+    assert json.loads((run / "config.json").read_text())["options"]["gan_on"] == "pose"
+    assert "d_fake" in read_metrics(run)[-2]
+
+
 def test_gan_step_trains_the_discriminator_apart_from_the_generator():
     torch.manual_seed(0)
     gan = MotionGAN("tiny", weight=0.1, lr=1e-3, device="cpu")

@@ -42,6 +42,9 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
               help="Weight of the Speech2Gesture motion discriminator (LSGAN) on an SDT "
                    "generator recipe; 0 is off [default: 0.1 for s2g, else off].")
+@click.option("--gan-on", type=click.Choice(["motion", "pose"]), default="motion",
+              show_default=True, help="What the discriminator judges: frame differences "
+                                      "(the reference's MOTION on) or the poses themselves.")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
               help="Continue this run folder from its last checkpoint.")
 @click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
@@ -63,7 +66,7 @@ PRESETS = ["sdt", "small", "tiny"]
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
-          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, resume,
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, init, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
@@ -82,7 +85,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
         hierarchical=not global_pose, template_dim=template_dim, vae=vae,
-        motion_gan=motion_gan, resume=resume,
+        motion_gan=motion_gan, gan_on=gan_on, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         kl_weight=kl_weight, init=init, quiet=quiet)

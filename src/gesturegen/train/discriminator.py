@@ -1,7 +1,8 @@
 """The Speech2Gesture pose-sequence discriminator on frame differences and its LSGAN step.
 
-As the reference's PoseSequenceDiscriminator (MOTION on, LeakyReLU on): the (B, F, 2, 121)
-poses become (B, F-1, 242) frame differences, then conv1d 242->256 (k4 s2) -> 512 (k4 s2)
+As the reference's PoseSequenceDiscriminator (LeakyReLU on). With MOTION on (its S2G
+config, our default) the (B, F, 2, 121) poses become (B, F-1, 242) frame differences; with
+MOTION off (`--gan-on pose`) it judges the (B, F, 242) poses themselves. Then conv1d 242->256 (k4 s2) -> 512 (k4 s2)
 -> 1024 (k3) with BatchNorm and LeakyReLU(0.2), and a k3 conv with bias to one score per
 time step. LSGAN: the generator adds `weight * MSE(D(fake), 1)`; the discriminator minimises
 `weight * [MSE(D(real), 1) + MSE(D(fake), 0)]` with its own Adam, one step after each
@@ -19,11 +20,18 @@ from gesturegen.train.models import POSE_CHANNELS, ConvNormAct, get_preset
 LAMBDA_GAN = 0.1  # reference VOICE2POSE.POSE_DISCRIMINATOR.LAMBDA_GAN of the s2g config
 
 
-class MotionDiscriminator(nn.Module):
-    """(B, F, 2, 121) poses -> (B, ~F/4) LSGAN scores of their frame-to-frame motion."""
+GAN_INPUTS = ("motion", "pose")  # what the discriminator judges: frame differences or poses
 
-    def __init__(self, preset="sdt"):
+
+class MotionDiscriminator(nn.Module):
+    """(B, F, 2, 121) poses -> (B, ~F/4) LSGAN scores of their frame-to-frame motion (or,
+    on="pose", of the poses themselves)."""
+
+    def __init__(self, preset="sdt", on: str = "motion"):
         super().__init__()
+        if on not in GAN_INPUTS:
+            raise ValueError(f"the discriminator judges one of {', '.join(GAN_INPUTS)}, not {on!r}")
+        self.on = on
         p = get_preset(preset)
         c256, c512, c1024 = p.ch(256), p.ch(512), p.ch(1024)
         self.seq = nn.Sequential(
@@ -34,8 +42,8 @@ class MotionDiscriminator(nn.Module):
         )
 
     def forward(self, poses):
-        motion = poses[:, 1:] - poses[:, :-1]
-        x = motion.reshape(motion.shape[0], motion.shape[1], POSE_CHANNELS).permute(0, 2, 1)
+        x = poses[:, 1:] - poses[:, :-1] if self.on == "motion" else poses
+        x = x.reshape(x.shape[0], x.shape[1], POSE_CHANNELS).permute(0, 2, 1)
         return self.seq(x).squeeze(1)
 
 
@@ -46,10 +54,10 @@ def _lsgan(scores, target: float):
 class MotionGAN:
     """The discriminator, its Adam and the weight: the generator's term and D's own step."""
 
-    def __init__(self, preset, weight: float, lr: float, device):
+    def __init__(self, preset, weight: float, lr: float, device, on: str = "motion"):
         self.weight = float(weight)
         self.lr = float(lr)
-        self.net = MotionDiscriminator(preset).to(device)
+        self.net = MotionDiscriminator(preset, on).to(device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr)
 
     def generator_loss(self, fake):

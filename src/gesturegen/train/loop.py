@@ -214,7 +214,8 @@ class _Trainer:
             _init_from(o.init, model)
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
-        self.gan = MotionGAN(o.preset, o.motion_gan, o.lr, self.device) if o.motion_gan else None
+        self.gan = (MotionGAN(o.preset, o.motion_gan, o.lr, self.device, o.gan_on)
+                    if o.motion_gan else None)
         self.noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
         self.order = _Order(len(self.train_set), per_rank, o.seed, dist.rank, dist.world)
         self.total = o.steps or (o.epochs or DEFAULT_EPOCHS) * self.order.per_epoch
