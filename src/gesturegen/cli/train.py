@@ -40,6 +40,9 @@ from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
 @click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
               help="Weight of the Speech2Gesture motion discriminator (LSGAN) on an SDT "
                    "generator recipe; 0 is off [default: 0.1 for s2g, else off].")
+@click.option("--gan-on", type=click.Choice(["motion", "pose"]), default="motion",
+              show_default=True, help="What the discriminator judges: frame differences "
+                                      "(the reference's MOTION on) or the poses themselves.")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
               help="Continue this run folder from its last checkpoint.")
 @click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
@@ -53,11 +56,16 @@ from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
 @click.option("--motion-loss", type=float, default=0.0, show_default=True,
               help="Weight of an L1 on frame velocities and accelerations added to the "
                    "paper's loss (keeps the motion's speed; 0 = the paper's loss).")
+@click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
+              help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
+                   "the reference's].")
+@click.option("--init", type=click.Path(file_okay=False), default=None,
+              help="Start the model from this run's last weights (fine-tuning; a new run).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
-          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, quiet):
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
+          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, init, quiet):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -74,10 +82,10 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
         hierarchical=not global_pose, template_dim=template_dim, vae=vae,
-        motion_gan=motion_gan, resume=resume,
+        motion_gan=motion_gan, gan_on=gan_on, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
-        quiet=quiet)
+        kl_weight=kl_weight, init=init, quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

@@ -84,7 +84,7 @@ def _build(o: TrainOptions, train_set):
         return net, net.model, None, None
     if o.recipe == "vae":
         vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim)
-        return VAENet(vae), vae, None, None
+        return VAENet(vae, o.kl_weight), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
                           template=kind)
@@ -116,6 +116,18 @@ def _state(net, optimizers, noise, vae, gan=None) -> dict:
     if vae is not None:
         state["vae"] = vae.state_dict()
     return state
+
+
+def _init_from(run_dir, model) -> None:
+    """Start `model` from another run's last weights (its templates, optimiser state and
+    step are not taken: this is a new run)."""
+    path = runs.last_checkpoint(run_dir)
+    try:
+        model.load_state_dict(runs.load_checkpoint(path)["model"])
+    except (KeyError, RuntimeError) as e:
+        raise ValueError(f"--init {run_dir}: its weights do not fit this run's model (same "
+                         f"recipe family, preset, norm and template dim needed; "
+                         f"{str(e).splitlines()[0]})") from e
 
 
 def _restore(path, net, optimizers, noise, gan=None) -> int:
@@ -196,9 +208,12 @@ class _Trainer:
             torch.distributed.barrier()
         o, self.device = self.o, dist.device
         self.net, model, self.vae, vae_cfg = _build(o, self.train_set)
+        if o.init and not o.resume:
+            _init_from(o.init, model)
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
-        self.gan = MotionGAN(o.preset, o.motion_gan, o.lr, self.device) if o.motion_gan else None
+        self.gan = (MotionGAN(o.preset, o.motion_gan, o.lr, self.device, o.gan_on)
+                    if o.motion_gan else None)
         self.noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
         self.order = _Order(len(self.train_set), per_rank, o.seed, dist.rank, dist.world)
         self.total = o.steps or (o.epochs or DEFAULT_EPOCHS) * self.order.per_epoch

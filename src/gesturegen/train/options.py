@@ -7,6 +7,8 @@ import os
 from dataclasses import dataclass
 
 RUN_CONFIG = "config.json"  # the file that makes a folder a training run
+CHECKPOINTS = "checkpoints"  # a run's checkpoint folder; last.pt is its latest
+GAN_INPUTS = ("motion", "pose")  # what the discriminator judges: frame differences or poses
 RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body", "moglow")
 # How each recipe conditions the generator: runtime template kind and generator input kind.
 TEMPLATE_KIND = {"vae": "vae", "regression": "none", "sdt-bp": "bp", "sdt-vae": "vae",
@@ -48,6 +50,7 @@ class TrainOptions:
     template_dim: int = 32
     vae: str | None = None
     motion_gan: float | None = None  # S2G motion discriminator weight; None: s2g 0.1, else 0
+    gan_on: str = "motion"  # what it judges: frame differences (reference MOTION) or poses
     resume: str | None = None
     precision: str = "fp32"
     checkpoint_every: int | None = None  # steps; None = every epoch
@@ -56,6 +59,8 @@ class TrainOptions:
     quiet: bool = False
     stop_after: int | None = None  # stop (as if interrupted) after this many steps
     motion_loss: float = 0.0  # weight of the velocity + acceleration L1 (0: the paper's loss)
+    kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
+    init: str | None = None  # a run whose model weights start this one (fine-tuning)
 
 
 def recipe_defaults(o: TrainOptions) -> TrainOptions:
@@ -87,6 +92,18 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
     if not o.motion_loss >= 0:
         raise ValueError(f"--motion-loss must be 0 or more, got {o.motion_loss}")
+    if o.kl_weight is not None and not o.kl_weight >= 0:
+        raise ValueError(f"--kl-weight must be 0 or more, got {o.kl_weight}")
+    if o.kl_weight is not None and o.recipe != "vae":
+        raise ValueError(f"--kl-weight goes with --recipe vae, not {o.recipe}")
+    if o.init and o.resume:
+        raise ValueError("--init starts a new run from another run's weights; --resume "
+                         "continues a run: give one of them")
+    if o.init and not os.path.isfile(os.path.join(o.init, CHECKPOINTS, "last.pt")):
+        raise ValueError(f"--init {o.init}: no run with a checkpoint there "
+                         f"({CHECKPOINTS}/last.pt); give a finished or interrupted run folder")
+    if o.gan_on not in GAN_INPUTS:
+        raise ValueError(f"--gan-on takes {' or '.join(GAN_INPUTS)}, not {o.gan_on!r}")
     if o.precision not in ("fp32", "bf16"):
         raise ValueError(f"unknown precision {o.precision!r}; use fp32 or bf16")
     if o.lr_schedule not in ("multistep", "none"):

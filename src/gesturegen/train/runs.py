@@ -12,7 +12,7 @@ import torch
 from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
-from gesturegen.train.options import RECIPES, RUN_CONFIG, TEMPLATE_KIND  # noqa: F401
+from gesturegen.train.options import CHECKPOINTS, RECIPES, RUN_CONFIG, TEMPLATE_KIND  # noqa: F401
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -71,7 +71,7 @@ def build_model(config: dict):
 
 
 def checkpoint_dir(run_dir) -> str:
-    return os.path.join(os.fspath(run_dir), "checkpoints")
+    return os.path.join(os.fspath(run_dir), CHECKPOINTS)
 
 
 def save_checkpoint(run_dir, state: dict, step: int) -> str:
