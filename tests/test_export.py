@@ -184,3 +184,24 @@ def test_evaluate_exports_a_run_folder_first(tmp_path):
     assert res.exit_code == 0, res.output
     row = json.loads(out.read_text())["rows"][0]
     assert row["spec"] == str(run) and row["model"] == run.name and row["template_kind"] == "bp"
+
+
+def test_seed_sampling_is_the_bundles_choice(tmp_path):
+    from gesturegen.cli.export import SEED_SAMPLINGS
+    from gesturegen.config import SEED_SAMPLINGS as KNOWN
+    from gesturegen.templates import sample
+
+    assert SEED_SAMPLINGS == KNOWN  # the CLI's copy (kept for --help's speed) is the config's
+    run = _run(tmp_path)
+    for how in KNOWN:
+        out = tmp_path / how
+        res = CliRunner().invoke(main, ["export", str(run), "-o", str(out), "-q",
+                                        "--seed-sampling", how])
+        assert res.exit_code == 0, res.output
+        model = load_model(out)
+        assert json.loads((out / "model.json").read_text())["template"]["seed_sampling"] == how
+        vec, meta = model.resolve_template(seed=4)
+        expect = sample(4, DIM, model.templates if how == "fitted" else None)
+        assert np.allclose(vec, expect) and meta["sampling"] == how
+    assert not np.allclose(load_model(tmp_path / "fitted").resolve_template(seed=4)[0],
+                           load_model(tmp_path / "normal").resolve_template(seed=4)[0])

@@ -29,6 +29,9 @@ FLOW_FEATURES_FILE = "flow_features.onnx"  # a flow bundle's audio features grap
 FTD_ENCODER_FILE = "ftd_encoder.onnx"
 
 TEMPLATE_KINDS = ("bp", "vae", "none")
+# Where a seed's template is drawn: N(0, I), or a Gaussian fitted to the learned templates
+# (where the generator's templates live when they do not match the VAE prior).
+SEED_SAMPLINGS = ("normal", "fitted")
 MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
 QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)
@@ -95,6 +98,7 @@ class ModelConfig:
     flow: dict = field(default_factory=dict)  # a flow's sizes and default temperature
     template_dim: int = 32
     num_templates: int = 0  # rows of templates.npy
+    seed_sampling: str = "normal"  # SEED_SAMPLINGS; "normal" for bundles that do not say
     preset: str = "sdt"
     norm: str = "IN*"
     quantize: str = "none"  # none | int8 | bf16
@@ -126,6 +130,8 @@ class ModelConfig:
             raise ValueError(f"model kind {self.model_kind!r} not one of {MODEL_KINDS}")
         if self.quantize not in QUANTIZE_KINDS:
             raise ValueError(f"quantize {self.quantize!r} not one of {QUANTIZE_KINDS}")
+        if self.seed_sampling not in SEED_SAMPLINGS:
+            raise ValueError(f"seed sampling {self.seed_sampling!r} not one of {SEED_SAMPLINGS}")
         if self.template_kind != "none" and self.template_dim < 1:
             raise ValueError("a model with templates needs template_dim >= 1")
         if self.num_landmarks != 121 or self.layout != "openpose-137":
@@ -206,7 +212,7 @@ class ModelConfig:
             "canvas": {"width": int(self.canvas[0]), "height": int(self.canvas[1])},
             "anchor": {"x": float(self.anchor[0]), "y": float(self.anchor[1])},
             "template": {"kind": self.template_kind, "dim": self.template_dim,
-                         "count": self.num_templates},
+                         "count": self.num_templates, "seed_sampling": self.seed_sampling},
             "preset": self.preset,
             "norm": self.norm,
             "quantize": self.quantize,
@@ -249,7 +255,8 @@ class ModelConfig:
                 if "anchor" in d else (640.0, 300.0),
                 template_kind=tpl.get("kind", "none"), template_dim=int(tpl.get("dim", 0)),
                 model_kind=d.get("model_kind", "generator"), flow=dict(d.get("flow", {})),
-                num_templates=int(tpl.get("count", 0)), preset=d.get("preset", "sdt"),
+                num_templates=int(tpl.get("count", 0)),
+                seed_sampling=tpl.get("seed_sampling", "normal"), preset=d.get("preset", "sdt"),
                 norm=d.get("norm", "IN*"), quantize=d.get("quantize", "none"),
                 window=WindowConfig(**d.get("window", {})), training=d.get("training", {}),
                 metrics=d.get("metrics", {}), export=d.get("export", {}),

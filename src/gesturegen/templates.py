@@ -174,10 +174,11 @@ def resolve(cfg, model_name: str, learned, encode, seed=None, template=None,
         vec, meta = _from_source(template_from, cfg, model_name, encode)
     else:
         seed = 0 if seed is None else int(seed)
-        # N(0, I), not `sample`'s fit to the learned templates: on the bundled
-        # default that fit moves seed 0's hands off the canvas (see models/README.md).
-        vec = sample(seed, cfg.template_dim)
-        meta = {"mode": "sample", "seed": seed}
+        # The bundle says where seeds are drawn (model.json template.seed_sampling): N(0, I)
+        # or the Gaussian fitted to its learned templates.
+        fitted = cfg.seed_sampling == "fitted"
+        vec = sample(seed, cfg.template_dim, learned if fitted else None)
+        meta = {"mode": "sample", "seed": seed, "sampling": cfg.seed_sampling}
     meta["vector"] = [round(float(v), 6) for v in vec]
     return vec, meta
 

@@ -13,6 +13,7 @@ import click
 from gesturegen.cli.options import is_quiet, verbosity
 
 QUANTIZE = ("none", "int8", "bf16")
+SEED_SAMPLINGS = ("normal", "fitted")  # config.SEED_SAMPLINGS, kept here for --help's speed
 TRAIN_EXTRA = ("needs the training extra (torch, onnx): pip install 'gesturegen[train]'; for a "
                "CPU-only torch first run pip install torch --index-url "
                "https://download.pytorch.org/whl/cpu")
@@ -101,9 +102,13 @@ def _read_metrics(path):
               help="Checkpoint file to export [default: the run's last.pt].")
 @click.option("--metrics", "metrics_file", type=click.Path(path_type=Path),
               help="JSON object of evaluation figures to store in model.json.")
+@click.option("--seed-sampling", type=click.Choice(SEED_SAMPLINGS), default="normal",
+              show_default=True, help="Where `--seed N` draws a template: N(0, I), or a "
+                                      "Gaussian fitted to the learned templates.")
 @verbosity
 @click.pass_context
-def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics_file):
+def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics_file,
+           seed_sampling):
     """Export training RUN as a model bundle (ONNX + model.json), checked against torch.
 
     Needs the training extra: pip install 'gesturegen[train]'."""
@@ -113,7 +118,8 @@ def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics
     quiet = is_quiet(ctx)
     with _stages(quiet):
         report = export_run(run, output, vae_run=vae_run, quantize=quantize, force=force,
-                            name=name, checkpoint=checkpoint, metrics=metrics)
+                            name=name, checkpoint=checkpoint, metrics=metrics,
+                            seed_sampling=seed_sampling)
     _report(output, report, quiet)
 
 

@@ -280,8 +280,10 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
 
 
 def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,
-               name: str | None = None, checkpoint=None, metrics: dict | None = None) -> dict:
-    """A generator training run (+ its or another run's template VAE) -> model bundle."""
+               name: str | None = None, checkpoint=None, metrics: dict | None = None,
+               seed_sampling: str = "normal") -> dict:
+    """A generator training run (+ its or another run's template VAE) -> model bundle;
+    `seed_sampling` says where the bundle draws a seed's template (config.SEED_SAMPLINGS)."""
     config, model, extras = load_run(run_dir, checkpoint)
     if config["model"]["kind"] == "vae":
         raise ValueError(f"{run_dir}: is a template VAE run; export a generator run and give "
@@ -309,6 +311,10 @@ def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bo
     training, run_metrics = _run_summary(run_dir, config, extras)
     cfg = config_from_run(config, name or Path(out_dir).name, training,
                           dict(run_metrics, **(metrics or {})))
+    if seed_sampling == "fitted" and (kind == "none" or extras.get("templates") is None):
+        raise ValueError(f"{run_dir}: has no learned templates to fit seeds to; export it "
+                         f"with --seed-sampling normal")
+    cfg.seed_sampling = seed_sampling
     graphs = None
     if config["model"]["kind"] == "moglow":
         if quantize != "none":
