@@ -28,7 +28,7 @@ from gesturegen.train.flow_export import write_flow_graphs
 from gesturegen.train.onnx_check import (EXPORT_FRAMES, OPSET, PARITY_TOL, example_mel,
                                          onnx_export, onnx_export_traced, parity, vae_parity)
 from gesturegen.train.quantize import quantize_in_place
-from gesturegen.train.runs import load_run, read_metrics
+from gesturegen.train.runs import load_run, read_config, read_metrics
 
 # Shortest num_frames the graph is exported for: the runtime pads shorter audio to a 64-frame
 # clip, and promising torch.export as much lets it prove every UNet level (down to F / 32)
@@ -240,18 +240,33 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
         records = read_metrics(run_dir)
     except (OSError, ValueError):
         records = []
-    steps = [r for r in records if "time" in r]
-    vals = [r for r in records if "val_l1" in r]
+    step = extras.get("step")
+    upto = [r for r in records if step is None or r.get("step", 0) <= step]  # the exported one
+    steps = [r for r in upto if "time" in r]
+    vals = [r for r in upto if "val_l1" in r]
     stats = config.get("stats") or {}
+    options = config.get("options") or {}
     training = {
         "recipe": config.get("recipe"), "preset": config.get("preset"),
-        "steps": extras.get("step"), "num_parameters": config.get("num_parameters"),
+        "steps": step if step is not None else (steps[-1].get("step") if steps else None),
+        "num_parameters": config.get("num_parameters"),
         "wall_time_s": steps[-1]["time"] if steps else None,
         "speaker": stats.get("speaker"),
         "data": os.path.basename(str((config.get("data") or {}).get("path", ""))),
         "num_train_clips": (config.get("data") or {}).get("num_train"),
         "seed": config.get("seed"),
     }
+    if options.get("motion_gan"):
+        training["discriminator"] = {"weight": options["motion_gan"],
+                                     "on": options.get("gan_on", "motion")}
+    if options.get("init"):  # fine-tuned: say what it started from
+        try:
+            first, _ = _run_summary(options["init"], read_config(options["init"]), {})
+        except (OSError, ValueError, KeyError):
+            first = {}
+        training["init"] = {"run": os.path.basename(os.path.normpath(options["init"])),
+                            **{k: first.get(k) for k in ("recipe", "steps", "wall_time_s",
+                                                           "discriminator") if first.get(k)}}
     metrics = {"val_l1": vals[-1]["val_l1"]} if vals else {}
     return training, metrics
 

@@ -179,6 +179,8 @@ def _prepare(o: TrainOptions, dist):
         o = options_for_resume(o)
     o = recipe_defaults(o)
     check_options(o)
+    if o.init:
+        o.init = os.path.abspath(o.init)  # the run records where it started from
     if not o.resume:
         check_new_run_dir(o.out)
     check_precision(o.precision, dist.device)
