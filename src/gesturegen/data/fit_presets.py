@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -60,8 +60,8 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p = json.loads(json.dumps(base))
     p["rest"] = [x[0:4].tolist(), x[4:8].tolist()]
     p["lift"] = [x[8:12].tolist(), x[12:16].tolist()]
-    p["rest_var"] = (np.asarray(base["rest_var"]) * abs(x[16]) / 100).tolist()
-    p["spread"] = [(np.asarray(base["spread"][s]) * max(abs(x[i]) / 100, 0.5)).tolist()
+    p["rest_var"] = (np.asarray(sp.BASE["rest_var"]) * abs(x[16]) / 100).tolist()
+    p["spread"] = [(np.asarray(sp.BASE["spread"][s]) * max(abs(x[i]) / 100, 0.5)).tolist()
                    for s, i in ((0, 17), (1, 30))]
     p["neck_length"] = float(x[18]) / 1000.0
     p["face_scale"] = float(x[19]) / 100.0
@@ -72,14 +72,27 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["beat_gain"] = float(np.clip(x[27] / 100.0, 0.3, 2.0))
     p["torso_motion"] = float(np.clip(x[28] / 100.0, 0.2, 4.0))
     p["hand_scale"] = float(np.clip(x[29] / 100.0, 0.7, 1.3))
+    p["shoulder_drop"] = (np.clip(x[31:33], -40.0, 60.0) / 1000.0).tolist()  # mm
+    p["hand_root"] = (np.clip(x[33:37], -60.0, 60.0) / 1000.0).reshape(2, 2).tolist()  # mm
+    p["head_pitch"] = float(np.clip(x[37], -25.0, 25.0))
     return p
 
 
 def _start(base: dict) -> np.ndarray:
+    """The parameter vector of a preset (inverse of _unpack): BASE, or a fitted one to
+    resume from."""
+    ref = sp.BASE
+    ratio = lambda key, i: 100 * base[key][i][0] / ref[key][i][0]  # noqa: E731
     return np.array(base["rest"][0] + base["rest"][1] + base["lift"][0] + base["lift"][1]
-                    + [100, 100, 1000 * base["neck_length"], 100, 0, 0, 0, 0, 0, 100, 100,
-                       100, 100, 100, 100],
-                    np.float64)
+                    + [100 * base["rest_var"][0] / ref["rest_var"][0], ratio("spread", 0),
+                       1000 * base["neck_length"], 100 * base["face_scale"], base["head_yaw"]]
+                    + list(np.ravel(base["hand_rest"]))
+                    + [100 * base[k] for k in ("tempo", "hand_var", "beat_gain",
+                                               "torso_motion", "hand_scale")]
+                    + [ratio("spread", 1)]
+                    + list(1000 * np.ravel(base.get("shoulder_drop", ref["shoulder_drop"])))
+                    + list(1000 * np.ravel(base.get("hand_root", ref["hand_root"])))
+                    + [base.get("head_pitch", 0.0)], np.float64)
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
@@ -87,19 +100,24 @@ def _simulate(params: dict, bank) -> np.ndarray:
                                    feats=f)["pose"] for k, (w, f, style) in enumerate(bank)])
 
 
+FACE_POINTS = 9 + np.array([0, 4, 8, 12, 16, 19, 24, 30, 36, 45, 48, 54])  # contour, brows...
+
+
 def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
+    """What the fit drives to zero, each in units of its tolerance: the body's mean pose
+    (0.005 SW), the arms' stds (3 % in log), the face's points and each hand's 21 points about
+    the body's wrist (0.02 SW: the goal is every point's mean within 0.1 SW), and the motion
+    figures."""
     syn = sp.pose_moments(poses)
     sw = real["shoulder_width"]
     mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.005).ravel()
     arms = [1, 2, 3, 4, 5, 6]
     std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.03).ravel()
-    width = lambda m: np.linalg.norm(m[9] - m[25])  # noqa: E731 - face contour ends
-    face_err = [np.log(width(syn["mean"]) / width(real["mean"])) / 0.02]
+    face_err = ((syn["mean"] - real["mean"])[FACE_POINTS] / sw / 0.02).ravel()
     hands = []
-    for h, root in ((HAND_L, 6), (HAND_R, 3)):  # fingertips about the wrist
-        tips = h[[4, 8, 12, 16, 20]]
-        hands += list((((syn["mean"][tips] - syn["mean"][root])
-                        - (real["mean"][tips] - real["mean"][root])) / sw / 0.02).ravel())
+    for h, root in ((HAND_L, 6), (HAND_R, 3)):  # every hand point about the arm's wrist
+        hands += list((((syn["mean"][h] - syn["mean"][root])
+                        - (real["mean"][h] - real["mean"][root])) / sw / 0.02).ravel())
     motion = _motion(poses)
     motion_err = [(motion[0] - SPEED_GOAL) / 0.1, (motion[1] - STROKE_GOAL) / 0.015,
                   (motion[2] - HAND_SHAPE_GOAL) / 2.0,
@@ -123,11 +141,13 @@ def _jacobian(x, r, base, bank, real) -> np.ndarray:
     return jac
 
 
-def fit(name: str, bank, iterations: int = ITERATIONS, log=print) -> dict:
-    """Fitted parameters of preset `name` (a real speaker) and its final residual norm."""
+def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | None = None
+        ) -> dict:
+    """Fitted parameters of preset `name` (a real speaker) and its final residual norm;
+    from BASE, or from `start` (a preset's parameters: resuming an earlier fit)."""
     real = sp.real_stats(name)
     base = dict(sp.BASE, shoulder_px=real["shoulder_width"])
-    x = _start(base)  # always from BASE: the fit does not depend on an earlier one
+    x = _start({**base, **(start or {}), "shoulder_px": real["shoulder_width"]})
     r = _residuals(_simulate(_unpack(x, base), bank), real)
     damping, jac = 1.0, None
     for it in range(iterations):
@@ -147,7 +167,7 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print) -> dict:
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
             "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
-            "hand_scale")
+            "hand_scale", "shoulder_drop", "hand_root", "head_pitch")
     return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
 
 
@@ -156,22 +176,40 @@ def _generic(fitted: dict) -> dict:
     names = [n for n in fitted if n != sp.GENERIC]
     out = {}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
-                "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale"):
-        out[key] = np.mean([np.asarray(fitted[n][key], np.float64) for n in names], 0).tolist()
+                "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
+                "hand_root", "head_pitch"):
+        out[key] = np.mean([np.asarray(fitted[n].get(key, sp.BASE[key]), np.float64)
+                            for n in names], 0).tolist()
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
 
 
-def _fit_one(name: str) -> tuple[str, dict]:
-    return name, fit(name, _bank(FIT_CLIPS), log=lambda m: print(m, flush=True))
+def _fit_one(job: tuple[str, int, bool]) -> tuple[str, dict]:
+    name, iterations, resume = job
+    start = sp._fitted().get(name) if resume else None
+    return name, fit(name, _bank(FIT_CLIPS), iterations, log=lambda m: print(m, flush=True),
+                     start=start)
 
 
 def main(argv=None) -> None:
-    names = (argv if argv is not None else sys.argv[1:]) or sp.real_speakers()
+    """Arguments: speaker names (default: all), --resume (start from each speaker's fitted
+    preset instead of BASE), --iterations=N."""
+    args = list(argv if argv is not None else sys.argv[1:])
+    resume = "--resume" in args
+    iterations = ITERATIONS
+    for a in [a for a in args if a.startswith("--iterations=")]:
+        iterations = int(a.split("=", 1)[1])
+    names = [a for a in args if not a.startswith("--")] or sp.real_speakers()
     unknown = [n for n in names if n not in sp.real_speakers()]
     if unknown:
         raise SystemExit(f"unknown speakers {unknown}; the statistics have {sp.real_speakers()}")
     with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
-        new = dict(pool.map(_fit_one, names))
+        jobs = [pool.submit(_fit_one, (n, iterations, resume)) for n in names]
+        for job in as_completed(jobs):  # each fit is written as it ends
+            name, params = job.result()
+            _write({name: params})
+
+
+def _write(new: dict) -> None:
     # Read what is there only now, so fits of other speakers running beside this one are kept.
     fitted = dict(json.loads(sp.PRESETS_FILE.read_text())["presets"]) \
         if sp.PRESETS_FILE.is_file() else {}

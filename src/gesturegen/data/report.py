@@ -51,11 +51,22 @@ def format_report(report: dict) -> str:
              realism.format_table(rows)]
     c = report["calibration"]
     if c:
-        worst = max(abs(v - 1) for pair in c["std_ratio"].values() for v in pair)
+        worst = c.get("std_off_worst", max(abs(v - 1) for pair in c["std_ratio"].values()
+                                           for v in pair))
+        misses = speakers.posture_goal_misses(dict(c, std_off_worst=worst))
+        g = speakers.POSTURE_GOAL
         lines += [f"posture against {c['speaker']}'s statistics (real shoulder widths, SW):",
                   f"  shoulder width {c['shoulder_px']:.0f} px (real {c['real_shoulder_px']:.0f})",
-                  f"  mean pose error: body {c['body_mean_err']:.3f} SW, face "
-                  f"{c['face_mean_err']:.3f}, hands {c['hand_mean_err']:.3f} (centres: face "
-                  f"{c['face_centre_err']:.3f}, hands {c['hand_centre_err']:.3f})",
-                  f"  std of shoulders, elbows, wrists: worst {100 * worst:.0f} % off the real"]
+                  f"  mean pose error, the point farthest off: body {c['body_mean_err']:.3f} SW"
+                  f" (goal {g['body_mean_err']}), face {c['face_mean_err']:.3f} (goal "
+                  f"{g['face_mean_err']}), hands {c['hand_mean_err']:.3f} (goal "
+                  f"{g['hand_mean_err']})",
+                  f"  centroids only: face {c['face_centre_err']:.3f}, hands "
+                  f"{c['hand_centre_err']:.3f}",
+                  f"  std of shoulders, elbows, wrists: worst {100 * worst:.0f} % off the real"
+                  f" (goal {100 * g['std_off_worst']:.0f} %)",
+                  "  posture goal: " + ("met" if not misses else "missed (" + ", ".join(misses)
+                                        + ")")
+                  + (f"; measured on {report['clips']} clips, the goal needs "
+                     f"{REPORT_CLIPS}" if report["clips"] < REPORT_CLIPS else "")]
     return "\n".join(lines)

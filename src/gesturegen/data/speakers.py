@@ -50,6 +50,11 @@ BASE = {
     "lead_bias": 0.6,  # how strongly the clip's handedness picks the gesturing hand
     "one_handed": 0.55,  # share of gesture units made by one hand
     "mirror_share": 0.35,  # share of two-handed units that are mirrored
+    "shoulder_drop": [0.015, 0.015],  # m, left and right shoulder joint below the neck point
+    # m, where the hand's own root point (OpenPose hand 0, the heel of the palm) sits in the
+    # hand's frame from the arm's wrist joint: along the hand, towards the palm; left, right
+    "hand_root": [[0.0, 0.0], [0.0, 0.0]],
+    "head_pitch": 0.0,  # degrees, habitual head pitch (+ chin down)
 }
 
 
@@ -120,7 +125,9 @@ def pose_moments(poses: np.ndarray) -> dict:
 def calibration(poses: np.ndarray, name: str) -> dict:
     """How a synthetic set (N, F, 3, 137) matches a real speaker, in real shoulder widths:
     the largest mean-pose error over the body's 7 points and over each hand's and the face's
-    points, and the std ratio (synthetic / real) of shoulders, elbows and wrists."""
+    points (*_mean_err: the point farthest off; *_centre_err: the centroid of the face's or
+    a hand's points, a weaker figure), and the std ratio (synthetic / real) of shoulders,
+    elbows and wrists."""
     real, syn = real_stats(name), pose_moments(poses)
     sw = real["shoulder_width"]
     err = np.linalg.norm(syn["mean"] - real["mean"], axis=-1) / sw
@@ -136,4 +143,16 @@ def calibration(poses: np.ndarray, name: str) -> dict:
             (syn["mean"] - real["mean"])[h].mean(0)) / sw for h in (HANDS_121[:21], HANDS_121[21:]))),
         "std_ratio": {str(i): ratio[i].round(3).tolist() for i in arms},
         "std_ratio_worst": float(np.max(np.abs(np.log(ratio[arms])))),
+        "std_off_worst": float(np.max(np.abs(ratio[arms] - 1))),
     }
+
+
+# The posture goal at REPORT_CLIPS clips: every body point's mean within 0.05 SW of the real
+# one, every face and hand point's mean within 0.1 SW, the arms' stds within 25 %.
+POSTURE_GOAL = {"body_mean_err": 0.05, "face_mean_err": 0.1, "hand_mean_err": 0.1,
+                "std_off_worst": 0.25}
+
+
+def posture_goal_misses(c: dict) -> list[str]:
+    """The posture goal's figures a calibration (calibration()) misses; [] when it meets it."""
+    return [k for k, bound in POSTURE_GOAL.items() if not c[k] <= bound]

@@ -123,7 +123,8 @@ def _head(feats, style, preset, rng, n) -> dict:
     roll = np.radians(style["torso_roll"] * preset["torso_motion"])
     return {
         "yaw": np.radians(style["head_yaw"] + preset["head_yaw"]) + d[:, 0],
-        "pitch": np.radians(6.0) * style["nod_gain"] * np.minimum(nod, 1.5) + d[:, 1],
+        "pitch": np.radians(6.0) * style["nod_gain"] * np.minimum(nod, 1.5) + d[:, 1]
+        + np.radians(preset.get("head_pitch", 0.0)),
         "tilt": np.radians(style["head_tilt"]) + d[:, 2],
         "lean": np.radians(style["torso_lean"]) + d[:, 3],
         "turn": np.radians(style["torso_turn"]) + d[:, 4],
@@ -150,19 +151,35 @@ def _blinks(rng, n) -> np.ndarray:
     return blink
 
 
-def _limb_points(states, rng, n, hand_scale: float = 1.0) -> np.ndarray:
-    """(F, 137, 3) torso-frame points of both arms and hands (relative to the neck)."""
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _limb_points(states, rng, n, preset: dict) -> np.ndarray:
+    """(F, 137, 3) torso-frame points of both arms and hands (relative to the neck).
+
+    Every point is fixed in its segment's frame (torso, upper arm, forearm, hand, phalanx),
+    so the preset moves the skeleton, never the 2D points: the shoulders sit `shoulder_drop`
+    below the neck point, the hand's root point `hand_root` from the wrist joint in the hand's
+    own frame (OpenPose detects it at the heel of the palm, apart from the body's wrist)."""
+    hand_scale = preset["hand_scale"]
+    drop = preset.get("shoulder_drop", [0.015, 0.015])
+    root = preset.get("hand_root", [[0.0, 0.0], [0.0, 0.0]])
     pts = np.zeros((n, NUM_KEYPOINTS, 3))
     drift = _drift(rng, n, 4, np.radians([4.0, 3.0, 4.0, 3.0]))
     # (side index, shoulder, elbow, wrist, hand slice start, mirror sign)
     for side, (sh, el, wr, h0, sign) in enumerate([(5, 6, 7, 95, 1.0), (2, 3, 4, 116, -1.0)]):
         st = states[side]
-        shoulder = np.array([sign * s3.SHOULDER_HALF, 0.015, 0.0])
+        shoulder = np.array([sign * s3.SHOULDER_HALF, drop[side], 0.0])
         elbow, wrist, fore = s3.arm(st[:, g.ANGLES])
         fingers = s3.hand(wrist, fore, st[:, g.PRONATION] + drift[:, 2 * side],
                           st[:, g.WRIST_FLEX] + drift[:, 2 * side + 1],
                           np.clip(st[:, g.CURL], 0.0, 1.0), np.clip(st[:, g.SPREAD], 0.0, 1.0))
         fingers = wrist[:, None] + hand_scale * (fingers - wrist[:, None])
+        if np.any(root[side]):  # the hand's frame: along it, across it (thumb side), palm
+            along = _unit(fingers[:, 9] - wrist)
+            palm = _unit(np.cross(along, fingers[:, 5] - fingers[:, 17]))
+            fingers[:, 0] = wrist + hand_scale * (root[side][0] * along + root[side][1] * palm)
         mirror = np.array([sign, 1.0, 1.0])
         pts[:, sh] = shoulder
         pts[:, el] = elbow * mirror + shoulder
@@ -197,7 +214,7 @@ def simulate_clip(wave: np.ndarray, style: dict, rng: np.random.Generator,
     n = n_frames
     states, _ = _arm_states(feats, style, preset, rng, n)
     head = _head(feats, style, preset, rng, n)
-    local = _limb_points(states, rng, n, preset["hand_scale"])
+    local = _limb_points(states, rng, n, preset)
     r_torso = s3.rot(1, head["turn"]) @ s3.rot(0, head["lean"]) @ s3.rot(2, head["roll"])
     r_head = r_torso @ s3.rot(1, head["yaw"]) @ s3.rot(0, head["pitch"]) @ s3.rot(2, head["tilt"])
     face = s3.face(mouth_opening(feats["energy"]), head["brow"], _blinks(rng, n))
