@@ -71,6 +71,26 @@ def test_preset_matches_its_speaker(name):
     assert c["std_ratio_worst"] < np.log(2.3)
 
 
+# Presets fitted to the whole posture goal (every point, python -m gesturegen.data.fit_presets).
+# Bounds far looser than the 300-clip goal's: babble has other phrasing than the TTS speech of
+# the fit (Oliver's preset misses his mean pose by 0.16 SW here, 0.04 on a 300-clip TTS set).
+GOAL_FITTED = ["oliver", "xing"]
+
+
+@pytest.mark.parametrize("name", GOAL_FITTED)
+def test_goal_fitted_preset_matches_every_point(name):
+    poses, _, _ = _set(name)
+    c = sp.calibration(poses, name)
+    assert c["body_mean_err"] < 0.2
+    assert c["face_mean_err"] < 0.12 and c["hand_mean_err"] < 0.35
+    assert c["std_off_worst"] < 0.5
+    goal = sp.posture_goal_misses  # the 300-clip goal's check itself
+    assert goal(dict(c, body_mean_err=0.0, face_mean_err=0.0, hand_mean_err=0.0,
+                     std_off_worst=0.0)) == []
+    assert goal(dict(c, hand_mean_err=0.11, body_mean_err=0.0, face_mean_err=0.0,
+                     std_off_worst=0.0)) == ["hand_mean_err"]
+
+
 def test_presets_differ_where_the_speakers_do():
     oliver, conan = (sp.pose_moments(_set(n, 16)[0]) for n in ("oliver", "conan"))
     # Conan's hands hang lower than Oliver's (about 1.0 against 0.72 shoulder widths).
@@ -79,8 +99,9 @@ def test_presets_differ_where_the_speakers_do():
     assert conan["shoulder_width"] < 0.8 * oliver["shoulder_width"]
 
 
-def test_bones_rigid_and_joints_in_range_for_a_preset():
-    _, _, pts3d = _set("kubinec", 4)
+@pytest.mark.parametrize("name", ["kubinec", "oliver"])  # oliver: the hand's root moved
+def test_bones_rigid_and_joints_in_range_for_a_preset(name):
+    _, _, pts3d = _set(name, 4)
     for pts in pts3d:
         for i, j in s3.BONES_137 + HAND_EDGES:
             length = np.linalg.norm(pts[:, i] - pts[:, j], axis=-1)

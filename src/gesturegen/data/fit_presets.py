@@ -28,14 +28,16 @@ from gesturegen.data.synthetic import sample_style, simulate_clip
 from gesturegen.skeleton import frames_major
 from gesturegen.writers import atomic_path
 
-FIT_CLIPS = 36
+FIT_CLIPS = 48  # 36 fitted their own noise: a 300-clip set missed by up to 0.03 SW more
 ITERATIONS = 12
 JACOBIAN_EVERY = 3  # iterations between finite-difference Jacobians
 STEP = 0.5  # finite-difference step in parameter units (degrees, or 1/100 of a gain)
 SPEED_GOAL = 2.75  # % SW per frame: inside the 2-3.5 of issue 9, near Oliver's 2.65
 STROKE_GOAL = 0.22  # Oliver's share of stroke frames
-HAND_SHAPE_GOAL = 36.0  # %, between the 30 asked for and Oliver's 41
+HAND_SHAPE_GOAL = 34.0  # %, above the 30 asked for, below Oliver's 41: more variation
+# blurs the mean hand, whose every point must stay within 0.1 SW of the real one
 UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies stay under 5
+LR_CORR_MAX = 0.3  # the goal's 0.4 with a margin (Oliver's model: 0.09)
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 
 
@@ -61,8 +63,9 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["rest"] = [x[0:4].tolist(), x[4:8].tolist()]
     p["lift"] = [x[8:12].tolist(), x[12:16].tolist()]
     p["rest_var"] = (np.asarray(sp.BASE["rest_var"]) * abs(x[16]) / 100).tolist()
-    p["spread"] = [(np.asarray(sp.BASE["spread"][s]) * max(abs(x[i]) / 100, 0.5)).tolist()
-                   for s, i in ((0, 17), (1, 30))]
+    p["spread"] = [(np.asarray(sp.BASE["spread"][s]) * max(abs(x[i]) / 100, 0.1)
+                    * np.clip(np.abs(x[38 + 4 * s:42 + 4 * s]) / 100, 0.1, 3.0)).tolist()
+                   for s, i in ((0, 17), (1, 30))]  # each arm's scale times each joint's
     p["neck_length"] = float(x[18]) / 1000.0
     p["face_scale"] = float(x[19]) / 100.0
     p["head_yaw"] = float(x[20])
@@ -71,10 +74,11 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["hand_var"] = float(np.clip(x[26] / 100.0, 0.3, 2.5))
     p["beat_gain"] = float(np.clip(x[27] / 100.0, 0.3, 2.0))
     p["torso_motion"] = float(np.clip(x[28] / 100.0, 0.2, 4.0))
-    p["hand_scale"] = float(np.clip(x[29] / 100.0, 0.7, 1.3))
+    p["hand_scale"] = np.clip(x[[29, 46]] / 100.0, 0.7, 1.3).tolist()  # left, right
     p["shoulder_drop"] = (np.clip(x[31:33], -40.0, 60.0) / 1000.0).tolist()  # mm
     p["hand_root"] = (np.clip(x[33:37], -60.0, 60.0) / 1000.0).reshape(2, 2).tolist()  # mm
     p["head_pitch"] = float(np.clip(x[37], -25.0, 25.0))
+    p["torso_turn"] = float(np.clip(x[47] / 100.0, 0.1, 3.0))
     return p
 
 
@@ -83,16 +87,20 @@ def _start(base: dict) -> np.ndarray:
     resume from."""
     ref = sp.BASE
     ratio = lambda key, i: 100 * base[key][i][0] / ref[key][i][0]  # noqa: E731
+    joints = [100 * np.asarray(base["spread"][s]) / np.asarray(ref["spread"][s])
+              / ratio("spread", s) * 100 for s in (0, 1)]
+    hands = np.broadcast_to(np.asarray(base["hand_scale"], np.float64), (2,))
     return np.array(base["rest"][0] + base["rest"][1] + base["lift"][0] + base["lift"][1]
                     + [100 * base["rest_var"][0] / ref["rest_var"][0], ratio("spread", 0),
                        1000 * base["neck_length"], 100 * base["face_scale"], base["head_yaw"]]
                     + list(np.ravel(base["hand_rest"]))
                     + [100 * base[k] for k in ("tempo", "hand_var", "beat_gain",
-                                               "torso_motion", "hand_scale")]
+                                               "torso_motion")] + [100 * hands[0]]
                     + [ratio("spread", 1)]
                     + list(1000 * np.ravel(base.get("shoulder_drop", ref["shoulder_drop"])))
                     + list(1000 * np.ravel(base.get("hand_root", ref["hand_root"])))
-                    + [base.get("head_pitch", 0.0)], np.float64)
+                    + [base.get("head_pitch", 0.0)] + list(joints[0]) + list(joints[1])
+                    + [100 * hands[1], 100 * base.get("torso_turn", 1.0)], np.float64)
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
@@ -106,7 +114,7 @@ FACE_POINTS = 9 + np.array([0, 4, 8, 12, 16, 19, 24, 30, 36, 45, 48, 54])  # con
 def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
     """What the fit drives to zero, each in units of its tolerance: the body's mean pose
     (0.005 SW), the arms' stds (3 % in log), the face's points and each hand's 21 points about
-    the body's wrist (0.02 SW: the goal is every point's mean within 0.1 SW), and the motion
+    the body's wrist (0.015 SW: the goal is every point's mean within 0.1 SW), and the motion
     figures."""
     syn = sp.pose_moments(poses)
     sw = real["shoulder_width"]
@@ -117,19 +125,22 @@ def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
     hands = []
     for h, root in ((HAND_L, 6), (HAND_R, 3)):  # every hand point about the arm's wrist
         hands += list((((syn["mean"][h] - syn["mean"][root])
-                        - (real["mean"][h] - real["mean"][root])) / sw / 0.02).ravel())
+                        - (real["mean"][h] - real["mean"][root])) / sw / 0.015).ravel())
     motion = _motion(poses)
     motion_err = [(motion[0] - SPEED_GOAL) / 0.1, (motion[1] - STROKE_GOAL) / 0.015,
                   (motion[2] - HAND_SHAPE_GOAL) / 2.0,
-                  max(0.0, motion[3] - UPPER_ARM_CV) / 0.1]  # one-sided: bones look rigid
+                  max(0.0, motion[3] - UPPER_ARM_CV) / 0.1,  # one-sided: bones look rigid
+                  max(0.0, motion[4] - LR_CORR_MAX) / 0.02]  # one-sided: hands independent
     return np.concatenate([mean_err, std_err, face_err, hands, motion_err])
 
 
-def _motion(poses: np.ndarray) -> tuple[float, float, float, float]:
-    """Mean wrist speed (% SW / frame), stroke fraction, hand shape variation (%) and the
-    upper arms' 2D length CV (%), each gesturegen.realism's measure averaged over clips."""
+def _motion(poses: np.ndarray) -> tuple[float, float, float, float, float]:
+    """Mean wrist speed (% SW / frame), stroke fraction, hand shape variation (%), the
+    upper arms' 2D length CV (%) and the left/right vertical velocity correlation, each
+    gesturegen.realism's measure averaged over clips."""
     m = realism.summarize(realism.measures(frames_major(p)) for p in poses)
-    return m["speed_mean"], m["stroke_fraction"], m["hand_shape"], m["bone_cv_upper"]
+    return (m["speed_mean"], m["stroke_fraction"], m["hand_shape"], m["bone_cv_upper"],
+            m["lr_corr"])
 
 
 def _jacobian(x, r, base, bank, real) -> np.ndarray:
@@ -167,7 +178,7 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | 
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
             "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
-            "hand_scale", "shoulder_drop", "hand_root", "head_pitch")
+            "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn")
     return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
 
 
@@ -177,8 +188,10 @@ def _generic(fitted: dict) -> dict:
     out = {}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
                 "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
-                "hand_root", "head_pitch"):
-        out[key] = np.mean([np.asarray(fitted[n].get(key, sp.BASE[key]), np.float64)
+                "hand_root", "head_pitch", "torso_turn"):
+        shape = np.shape(sp.BASE[key]) if key != "hand_scale" else (2,)
+        out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, sp.BASE[key]),
+                                                       np.float64), shape)
                             for n in names], 0).tolist()
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
 

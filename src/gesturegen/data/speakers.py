@@ -46,7 +46,8 @@ BASE = {
     "hand_var": 1.0,  # how far hand shapes move from relaxed
     "beat_gain": 1.0,  # size of beats
     "torso_motion": 1.0,  # torso sway and shrugs
-    "hand_scale": 1.0,  # hand size
+    "hand_scale": 1.0,  # hand size: one number, or left and right (as detected, the mean
+    # hand of one side may look larger: foreshortening, the detector)
     "lead_bias": 0.6,  # how strongly the clip's handedness picks the gesturing hand
     "one_handed": 0.55,  # share of gesture units made by one hand
     "mirror_share": 0.35,  # share of two-handed units that are mirrored
@@ -55,6 +56,7 @@ BASE = {
     # hand's frame from the arm's wrist joint: along the hand, towards the palm; left, right
     "hand_root": [[0.0, 0.0], [0.0, 0.0]],
     "head_pitch": 0.0,  # degrees, habitual head pitch (+ chin down)
+    "torso_turn": 1.0,  # how far the torso turns from clip to clip (x the style's +-8 degrees)
 }
 
 

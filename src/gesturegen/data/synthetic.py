@@ -127,7 +127,7 @@ def _head(feats, style, preset, rng, n) -> dict:
         + np.radians(preset.get("head_pitch", 0.0)),
         "tilt": np.radians(style["head_tilt"]) + d[:, 2],
         "lean": np.radians(style["torso_lean"]) + d[:, 3],
-        "turn": np.radians(style["torso_turn"]) + d[:, 4],
+        "turn": np.radians(style["torso_turn"] * preset.get("torso_turn", 1.0)) + d[:, 4],
         "roll": roll + d[:, 5],
         "brow": 0.02 + 0.08 * np.minimum(brow, 1.5),
     }
@@ -162,14 +162,14 @@ def _limb_points(states, rng, n, preset: dict) -> np.ndarray:
     so the preset moves the skeleton, never the 2D points: the shoulders sit `shoulder_drop`
     below the neck point, the hand's root point `hand_root` from the wrist joint in the hand's
     own frame (OpenPose detects it at the heel of the palm, apart from the body's wrist)."""
-    hand_scale = preset["hand_scale"]
+    hand_scales = np.broadcast_to(np.asarray(preset["hand_scale"], np.float64), (2,))
     drop = preset.get("shoulder_drop", [0.015, 0.015])
     root = preset.get("hand_root", [[0.0, 0.0], [0.0, 0.0]])
     pts = np.zeros((n, NUM_KEYPOINTS, 3))
     drift = _drift(rng, n, 4, np.radians([4.0, 3.0, 4.0, 3.0]))
     # (side index, shoulder, elbow, wrist, hand slice start, mirror sign)
     for side, (sh, el, wr, h0, sign) in enumerate([(5, 6, 7, 95, 1.0), (2, 3, 4, 116, -1.0)]):
-        st = states[side]
+        st, hand_scale = states[side], hand_scales[side]
         shoulder = np.array([sign * s3.SHOULDER_HALF, drop[side], 0.0])
         elbow, wrist, fore = s3.arm(st[:, g.ANGLES])
         fingers = s3.hand(wrist, fore, st[:, g.PRONATION] + drift[:, 2 * side],
