@@ -43,17 +43,21 @@ HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 
 def _bank(n: int):
     """The fit's fixed clips: TTS speech where an engine is installed (the speech the
-    training data has), else babble; with their prosody and hidden styles."""
-    from gesturegen.data.tts import installed, speech_stream
+    training data has), else babble; with their prosody and hidden styles. The speech is cut
+    from streams exactly as `gesturegen dataset synth --audio tts` cuts it (a clip cut from
+    the middle of its own short stream has fewer pauses, so more gestures, than a set's: a
+    fit to such clips missed a 300-clip set's wrists by 0.05-0.09 SW)."""
+    from gesturegen.data.generate import CLIPS_PER_TASK, _speech_waves
+    from gesturegen.data.tts import installed
 
-    waves, tts = [], bool(installed())
-    for k in range(n):
-        rng = np.random.default_rng(10_000 + k)
-        if tts:
-            stream = speech_stream(CLIP_SAMPLES * 2, rng, ("en", "cmn"))[0]
-            waves.append(stream[CLIP_SAMPLES // 2:CLIP_SAMPLES // 2 + CLIP_SAMPLES])
-        else:
-            waves.append(babble(CLIP_SAMPLES, rng))
+    waves = []
+    if installed():
+        for task in range(-(-n // CLIPS_PER_TASK)):
+            job = {"seed": 10_000, "task": task, "audio": "tts", "languages": ("en", "cmn")}
+            waves += _speech_waves(job, CLIPS_PER_TASK)[0]
+        waves = waves[:n]
+    else:
+        waves = [babble(CLIP_SAMPLES, np.random.default_rng(10_000 + k)) for k in range(n)]
     return [(w, analyse(w, CLIP_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
             for k, w in enumerate(waves)]
 
@@ -79,6 +83,7 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["hand_root"] = (np.clip(x[33:37], -60.0, 60.0) / 1000.0).reshape(2, 2).tolist()  # mm
     p["head_pitch"] = float(np.clip(x[37], -25.0, 25.0))
     p["torso_turn"] = float(np.clip(x[47] / 100.0, 0.1, 3.0))
+    p["zoom_var"] = float(np.clip(x[48] / 100.0, 0.1, 2.5))
     return p
 
 
@@ -100,7 +105,8 @@ def _start(base: dict) -> np.ndarray:
                     + list(1000 * np.ravel(base.get("shoulder_drop", ref["shoulder_drop"])))
                     + list(1000 * np.ravel(base.get("hand_root", ref["hand_root"])))
                     + [base.get("head_pitch", 0.0)] + list(joints[0]) + list(joints[1])
-                    + [100 * hands[1], 100 * base.get("torso_turn", 1.0)], np.float64)
+                    + [100 * hands[1], 100 * base.get("torso_turn", 1.0),
+                       100 * base.get("zoom_var", 1.0)], np.float64)
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
@@ -178,7 +184,7 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | 
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
             "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
-            "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn")
+            "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn", "zoom_var")
     return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
 
 
@@ -188,7 +194,7 @@ def _generic(fitted: dict) -> dict:
     out = {}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
                 "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
-                "hand_root", "head_pitch", "torso_turn"):
+                "hand_root", "head_pitch", "torso_turn", "zoom_var"):
         shape = np.shape(sp.BASE[key]) if key != "hand_scale" else (2,)
         out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, sp.BASE[key]),
                                                        np.float64), shape)
@@ -196,27 +202,27 @@ def _generic(fitted: dict) -> dict:
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
 
 
-def _fit_one(job: tuple[str, int, bool]) -> tuple[str, dict]:
-    name, iterations, resume = job
+def _fit_one(job: tuple[str, int, bool, int]) -> tuple[str, dict]:
+    name, iterations, resume, clips = job
     start = sp._fitted().get(name) if resume else None
-    return name, fit(name, _bank(FIT_CLIPS), iterations, log=lambda m: print(m, flush=True),
+    return name, fit(name, _bank(clips), iterations, log=lambda m: print(m, flush=True),
                      start=start)
 
 
 def main(argv=None) -> None:
     """Arguments: speaker names (default: all), --resume (start from each speaker's fitted
-    preset instead of BASE), --iterations=N."""
+    preset instead of BASE), --iterations=N, --clips=N (the bank: more clips, slower, but
+    less of the bank's own noise fitted: refine a resumed fit with a large one)."""
     args = list(argv if argv is not None else sys.argv[1:])
     resume = "--resume" in args
-    iterations = ITERATIONS
-    for a in [a for a in args if a.startswith("--iterations=")]:
-        iterations = int(a.split("=", 1)[1])
+    opt = {a.split("=", 1)[0]: int(a.split("=", 1)[1]) for a in args if "=" in a}
+    iterations, clips = opt.get("--iterations", ITERATIONS), opt.get("--clips", FIT_CLIPS)
     names = [a for a in args if not a.startswith("--")] or sp.real_speakers()
     unknown = [n for n in names if n not in sp.real_speakers()]
     if unknown:
         raise SystemExit(f"unknown speakers {unknown}; the statistics have {sp.real_speakers()}")
     with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
-        jobs = [pool.submit(_fit_one, (n, iterations, resume)) for n in names]
+        jobs = [pool.submit(_fit_one, (n, iterations, resume, clips)) for n in names]
         for job in as_completed(jobs):  # each fit is written as it ends
             name, params = job.result()
             _write({name: params})

@@ -57,6 +57,7 @@ BASE = {
     "hand_root": [[0.0, 0.0], [0.0, 0.0]],
     "head_pitch": 0.0,  # degrees, habitual head pitch (+ chin down)
     "torso_turn": 1.0,  # how far the torso turns from clip to clip (x the style's +-8 degrees)
+    "zoom_var": 1.0,  # how far the camera distance varies from clip to clip (x the style's 8 %)
 }
 
 

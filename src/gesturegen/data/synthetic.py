@@ -221,7 +221,9 @@ def simulate_clip(wave: np.ndarray, style: dict, rng: np.random.Generator,
     face = face * preset["face_scale"]
     pivot = np.array([0.0, -preset["neck_length"], 0.0])
     face = np.einsum("fij,fpj->fpi", r_head, face) + (r_torso @ pivot)[:, None]
-    shoulder_px = preset["shoulder_px"] * style["zoom"]
+    # The camera's distance from clip to clip: the style's zoom, its spread the preset's.
+    zoom = 1.0 + (style["zoom"] - 1.0) * preset.get("zoom_var", 1.0)
+    shoulder_px = preset["shoulder_px"] * zoom
     depth = FOCAL_PX * 2 * s3.SHOULDER_HALF / shoulder_px
     breath = 1.5 * np.sin(2 * np.pi * 0.25 * np.arange(n) / FPS + rng.uniform(0, 2 * np.pi))
     neck_px = np.stack([np.full(n, preset["neck_px"][0] + style["neck_x"]),
