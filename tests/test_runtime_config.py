@@ -95,4 +95,5 @@ def test_model_card_lists_the_facts():
     for needle in ("| training: steps | 5000 |", "| metric: FTD | 12.35 |", "2.0 MB",
                    "max abs diff 3.0e-05", "generator.onnx, model.json"):
         assert needle in text
-    assert "nested" not in text
+    assert "| training: nested x | 1 |" in text  # nested entries flat, never a dict's repr
+    assert "{" not in text

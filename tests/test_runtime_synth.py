@@ -55,7 +55,7 @@ def test_seed_modes(model):
     c, mc = model.synthesize(w, seed=5)
     draw = [round(float(v), 6) for v in sample(0, 8)]
     assert np.array_equal(a, b) and ma["template"] == mb["template"] == {
-        "mode": "sample", "seed": 0, "vector": draw}
+        "mode": "sample", "seed": 0, "sampling": "normal", "vector": draw}
     assert mc["template"]["seed"] == 5 and mc["template"]["vector"] != draw
     assert not np.array_equal(a, c)
 

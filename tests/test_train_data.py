@@ -35,10 +35,13 @@ def test_clip_constants_follow_the_reference():
     assert crop_pad(np.ones(70000)).shape == (CLIP_AUDIO,)
 
 
-def test_train_and_runtime_features_are_identical(tiny_speaker, tmp_path):
+def test_train_and_runtime_features_are_identical(tiny_speaker, tmp_path, monkeypatch):
     import soundfile as sf
 
+    from gesturegen import runtime
     from gesturegen.runtime import load_model
+
+    monkeypatch.setattr(runtime, "EDGE_FRAMES", 0)  # the clip alone, as training hears it
 
     stats = load_stats(tiny_speaker)
     clips = load_clips(tiny_speaker, "train", stats, hierarchical=True)

@@ -15,8 +15,10 @@ def model_card(cfg: ModelConfig, sizes: dict | None = None) -> str:
             ("pose form", "hierarchical" if cfg.hierarchical else "global"),
             ("weights", cfg.quantize if cfg.quantize != "none" else "fp32"),
             ("size on disk", f"{size / 1e6:.1f} MB" if sizes else "?")]
-    rows += [(f"training: {k}", v) for k, v in t.items() if v is not None
-             and not isinstance(v, (dict, list))]
+    for k, v in t.items():  # nested entries (a discriminator, the run it started from) flat
+        items = v.items() if isinstance(v, dict) else [("", v)]
+        rows += [(f"training: {k} {kk}".rstrip(), vv) for kk, vv in items
+                 if vv is not None and not isinstance(vv, (dict, list))]
     rows += [(f"metric: {k}", f"{v:.4g}" if isinstance(v, float) else v)
              for k, v in (cfg.metrics or {}).items() if not isinstance(v, (dict, list))]
     q = (cfg.export or {}).get("quantization")

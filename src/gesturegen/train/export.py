@@ -290,7 +290,9 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
         preset=config.get("preset", "sdt"), norm=config.get("norm", "IN*"),
         description=f"{config.get('recipe')} generator (preset {config.get('preset')}) "
                     f"trained on speaker {training.get('speaker')}, "
-                    f"{training.get('num_train_clips')} clips, {training.get('steps')} steps",
+                    f"{training.get('num_train_clips')} clips, {training.get('steps')} steps"
+                    + (f" after {training['init'].get('steps')} steps of run "
+                       f"{training['init']['run']}" if "init" in training else ""),
         training=training, metrics=metrics)
 
 
