@@ -60,7 +60,7 @@ def make_bundles(work: Path, speech_dir) -> dict:
 
     import torch
 
-    from gesturegen.config import ModelConfig
+    from gesturegen.config import ModelConfig, bundle_hashes
     from gesturegen.train import build_generator
     from gesturegen.train.export import write_bundle, write_optimized_generator
     from gesturegen.train.quantize import quantize_generator
@@ -87,6 +87,7 @@ def make_bundles(work: Path, speech_dir) -> dict:
                            calibration=calib or None)
         write_optimized_generator(tmp / "generator.onnx")
         cfg.quantize = "int8"
+        cfg.files = bundle_hashes(tmp)  # the int8 graph's own, not the fp32 bundle's
         cfg.save(tmp / "model.json")
         os.replace(tmp, int8)
     return {"generator": gen, "none": fp32, "int8": int8, "weights": weights,
@@ -106,7 +107,7 @@ def best(fn, repeat: int) -> float:
 def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
     import torch
 
-    from gesturegen import audio
+    from gesturegen import audio, runtime
     from gesturegen.runtime import Model
     from gesturegen.skeleton import model_space_to_keypoints
 
@@ -115,11 +116,14 @@ def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
     vec = fp32.resolve_template(seed=0)[0]
     gen = bundles["generator"]
 
+    edge = runtime.EDGE_FRAMES  # the runtime's pass: the input mirrored past both ends
+
     def torch_route():
-        mel = torch.from_numpy(audio.mel_spectrogram(wave[:frames * SR // 15]))[None]
+        heard = np.pad(wave[:frames * SR // 15], edge * SR // 15, mode="reflect")
+        mel = torch.from_numpy(audio.mel_spectrogram(heard))[None]
         with torch.no_grad():
-            poses = gen(mel, frames, torch.from_numpy(vec)[None]).numpy()[0]
-        return model_space_to_keypoints(poses, fp32.config)
+            poses = gen(mel, frames + 2 * edge, torch.from_numpy(vec)[None]).numpy()[0]
+        return model_space_to_keypoints(poses[edge:edge + frames], fp32.config)
 
     ref = torch_route()
     rows = [("torch eager fp32 (reference route)", best(torch_route, repeat), 0.0, 0.0)]
