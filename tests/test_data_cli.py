@@ -79,3 +79,15 @@ def test_data_modules_never_import_torch():
             "import gesturegen.cli.dataset")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_dataset_synth_is_quiet_with_q_after_the_subcommand(tmp_path):
+    from click.testing import CliRunner
+
+    from gesturegen.cli import main
+
+    r = CliRunner().invoke(main, ["dataset", "synth", "-o", str(tmp_path), "--clips", "2",
+                                  "--audio", "babble", "-q"])
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == ""  # no "wrote 2 clips" line
+    assert (tmp_path / "synth" / "processed_137.csv").is_file()

@@ -131,3 +131,9 @@ def test_quiet_batch_prints_nothing_when_all_went_well(tmp_path):
     bad = CliRunner().invoke(cli.main, ["batch", str(src), "-o", str(tmp_path / "o"),
                                         "--model", tiny, "-q"])
     assert bad.exit_code == 1 and "b.wav" in bad.output  # failures are never silenced
+
+
+def test_every_command_takes_quiet_and_verbose_after_its_name():
+    for name, command in _all_commands(cli.main):
+        opts = {o for p in command.params if isinstance(p, click.Option) for o in p.opts}
+        assert {"-q", "--quiet", "-v", "--verbose"} <= opts, name

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from gesturegen.cli.options import verbosity
+
 from gesturegen.files import atomic_path
 
 RESULT_FORMAT = "gesturegen-realism"  # the "format" field of the --json file
@@ -20,6 +22,7 @@ RESULT_FORMAT = "gesturegen-realism"  # the "format" field of the --json file
                    "alignment.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write the measures and the goals to this JSON file.")
+@verbosity
 def analyze(keypoints, audio, json_out):
     """Motion-realism measures of KEYPOINTS (JSON, NPZ or OpenPose folder) and its goals."""
     from gesturegen import realism  # lazily, as every command: --help stays fast

@@ -6,6 +6,8 @@ import time
 
 import click
 
+from gesturegen.cli.options import verbosity
+
 
 def _quiet(ctx) -> bool:
     return bool((ctx.find_root().obj or {}).get("quiet"))
@@ -43,6 +45,7 @@ def dataset():
               help="Speaker preset: posture, proportions and motion fitted to a real speaker "
                    "of the paper's statistics (oliver, conan, jon, ...; see `gesturegen dataset "
                    "presets`), or synth, the mean of them.")
+@verbosity
 @click.pass_context
 def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment, like):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
@@ -62,6 +65,7 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite,
 
 
 @dataset.command()
+@verbosity
 def presets():
     """List the speaker presets `dataset synth --like` takes, with their shoulder widths."""
     # lazily, as every command: --help stays fast
@@ -73,6 +77,7 @@ def presets():
 
 @dataset.command()
 @click.argument("speaker_dir", type=click.Path())
+@verbosity
 @click.pass_context
 def stats(ctx, speaker_dir):
     """Compute the speaker statistics (mean/std, scale factor) into SPEAKER_DIR/stats.json,
@@ -105,6 +110,7 @@ def stats(ctx, speaker_dir):
 @click.option("--fps", type=click.FloatRange(min=1.0, max=240.0), default=None,
               help="Frame rate of the keypoints (default: the video's, else inferred).")
 @click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
+@verbosity
 @click.pass_context
 def import_(ctx, keypoints, audio_path, videos, out_dir, speaker, fps, overwrite):
     """Build a dataset from an OpenPose recording plus its audio, or from plain videos."""
@@ -155,6 +161,7 @@ def _import_videos(ctx, videos, out_dir, speaker, overwrite):
               show_default=True, help="Clips on a contact sheet (.png), one row each.")
 @click.option("-o", "--output", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
               help="MP4 of the clip with its audio, or a PNG contact sheet of several.")
+@verbosity
 @click.pass_context
 def show(ctx, speaker_dir, clip, count, out_path):
     """Render one clip with its audio (.mp4), or a contact sheet of clips (.png)."""

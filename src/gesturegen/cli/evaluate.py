@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from gesturegen.cli.options import verbosity
+
 from gesturegen.cli.export import train_module
 from gesturegen.config import CONFIG_FILE
 from gesturegen.eval.evaluate import DEFAULT_MAX_CLIPS, DEFAULT_SAMPLES, TEMPLATE_MODES
@@ -59,6 +61,7 @@ def _workdir():
               help="Seed of the template draws and clip choice: same seed, same numbers.")
 @click.option("-o", "--output", default="results.json", show_default=True, type=click.Path(),
               help="JSON results; a CSV of the table is written beside it.")
+@verbosity
 @click.pass_context
 def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mode, seed, output):
     """Score models on a speaker's clips: L2, E_lip, FTD (paper), BC, L1div, diversity, jitter."""
@@ -98,6 +101,7 @@ def evaluate(ctx, models, data_dir, split, vae, samples, max_clips, template_mod
               help="Model whose template VAE encodes and decodes (default: MODEL's own).")
 @click.option("--seed", default=0, show_default=True, type=int,
               help="Seed of the template draws and clip choice: same seed, same numbers.")
+@verbosity
 @click.pass_context
 def templates(ctx, model, plot, data_dir, split, max_clips, decode, directions, vae, seed):
     """Pictures of a model's template space (the paper's PCA and semantic-symmetry figures)."""

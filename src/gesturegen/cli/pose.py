@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from gesturegen.cli.options import verbosity
+
 
 def partial_path(out: Path) -> Path:
     """The checkpoint of an unfinished track: a hidden file beside the output."""
@@ -19,6 +21,7 @@ def partial_path(out: Path) -> Path:
 @click.option("--fps", type=click.FloatRange(min=1.0, max=120.0), default=15.0,
               show_default=True, help="Frame rate of the track (the models use 15).")
 @click.option("--restart", is_flag=True, help="Ignore a checkpoint left by a stopped run.")
+@verbosity
 @click.pass_context
 def pose(ctx, video, output, fps, restart):
     """Track the person in VIDEO and write their 137 keypoints at the video's own size.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from gesturegen.cli.options import verbosity
 from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
 
 
@@ -61,11 +62,11 @@ from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
                    "the reference's].")
 @click.option("--init", type=click.Path(file_okay=False), default=None,
               help="Start the model from this run's last weights (fine-tuning; a new run).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@verbosity
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, init, quiet):
+          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, kl_weight, init):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -76,7 +77,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         raise click.UsageError("give --recipe NAME (or --resume RUN)")
     from gesturegen.train.loop import train as run_training  # torch loads only here
 
-    quiet = quiet or bool((ctx.obj or {}).get("quiet"))
+    quiet = bool((ctx.obj or {}).get("quiet"))
     options = TrainOptions(
         recipe=recipe, data=data, out=out, preset=preset, epochs=epochs, steps=steps,
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
