@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from gesturegen.cli.options import verbosity
-from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
+from gesturegen.cli.options import is_quiet, verbosity
+from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, TrainOptions
 
 
 @click.command()
@@ -41,7 +41,7 @@ from gesturegen.train.options import NORMS, PRESET_NAMES, RECIPES, TrainOptions
 @click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
               help="Weight of the Speech2Gesture motion discriminator (LSGAN) on an SDT "
                    "generator recipe; 0 is off [default: 0.1 for s2g, else off].")
-@click.option("--gan-on", type=click.Choice(["motion", "pose"]), default="motion",
+@click.option("--gan-on", type=click.Choice(GAN_INPUTS), default="motion",
               show_default=True, help="What the discriminator judges: frame differences "
                                       "(the reference's MOTION on) or the poses themselves.")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
@@ -77,7 +77,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         raise click.UsageError("give --recipe NAME (or --resume RUN)")
     from gesturegen.train.loop import train as run_training  # torch loads only here
 
-    quiet = bool((ctx.obj or {}).get("quiet"))
+    quiet = is_quiet(ctx)
     options = TrainOptions(
         recipe=recipe, data=data, out=out, preset=preset, epochs=epochs, steps=steps,
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,

@@ -7,7 +7,8 @@ import os
 from dataclasses import dataclass
 
 RUN_CONFIG = "config.json"  # the file that makes a folder a training run
-CHECKPOINTS = "checkpoints"  # a run's checkpoint folder; last.pt is its latest
+CHECKPOINTS = "checkpoints"  # a run's checkpoint folder
+LAST_CHECKPOINT = "last.pt"  # in it, the latest checkpoint (what --resume and --init take)
 GAN_INPUTS = ("motion", "pose")  # what the discriminator judges: frame differences or poses
 RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g", "audio2body", "moglow")
 # How each recipe conditions the generator: runtime template kind and generator input kind.
@@ -99,9 +100,9 @@ def check_options(o: TrainOptions) -> None:
     if o.init and o.resume:
         raise ValueError("--init starts a new run from another run's weights; --resume "
                          "continues a run: give one of them")
-    if o.init and not os.path.isfile(os.path.join(o.init, CHECKPOINTS, "last.pt")):
-        raise ValueError(f"--init {o.init}: no run with a checkpoint there "
-                         f"({CHECKPOINTS}/last.pt); give a finished or interrupted run folder")
+    if o.init and not os.path.isfile(os.path.join(o.init, CHECKPOINTS, LAST_CHECKPOINT)):
+        raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"
+                         f"{LAST_CHECKPOINT}); give a finished or interrupted run folder")
     if o.gan_on not in GAN_INPUTS:
         raise ValueError(f"--gan-on takes {' or '.join(GAN_INPUTS)}, not {o.gan_on!r}")
     if o.precision not in ("fp32", "bf16"):

@@ -12,7 +12,8 @@ import torch
 from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
-from gesturegen.train.options import CHECKPOINTS, RECIPES, RUN_CONFIG, TEMPLATE_KIND  # noqa: F401
+from gesturegen.train.options import (CHECKPOINTS, LAST_CHECKPOINT, RECIPES,  # noqa: F401
+                                      RUN_CONFIG, TEMPLATE_KIND)
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -80,7 +81,7 @@ def save_checkpoint(run_dir, state: dict, step: int) -> str:
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"step_{step:07d}.pt")
     state = dict(state, format=CKPT_FORMAT, step=step)
-    for target in (path, os.path.join(folder, "last.pt")):
+    for target in (path, os.path.join(folder, LAST_CHECKPOINT)):
         with atomic_path(target) as tmp:
             torch.save(state, tmp)
     return path
@@ -98,7 +99,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
 
 
 def last_checkpoint(run_dir) -> str:
-    path = os.path.join(checkpoint_dir(run_dir), "last.pt")
+    path = os.path.join(checkpoint_dir(run_dir), LAST_CHECKPOINT)
     if not os.path.isfile(path):
         raise ValueError(f"{run_dir}: has no checkpoint (checkpoints/last.pt): it stopped "
                          "before its first one; delete the folder and start the run again")
