@@ -61,3 +61,32 @@ def test_vae_kl_weight_scales_only_the_kl_term():
                 TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, kl_weight=0.01)):
         with pytest.raises(ValueError, match="--kl-weight"):
             check_options(bad)
+
+
+def test_mouth_loss_sees_only_the_lips_and_adds_its_weight():
+    from gesturegen import skeleton
+    from gesturegen.train.models import build_generator
+    from gesturegen.train.recipes import GeneratorNet, mouth_l1
+    from gesturegen.train.setup import check_options
+
+    truth = torch.zeros(1, 4, 2, 121)
+    off_lips = truth.clone()
+    off_lips[..., :skeleton.MOUTH_121.start] = 5.0  # body, face outline, brows, nose, eyes
+    off_lips[..., skeleton.MOUTH_121.stop:] = 5.0  # hands
+    assert float(mouth_l1(off_lips, truth)) == 0.0
+    open_mouth = truth.clone()
+    open_mouth[:, :, 1, skeleton.LIP_LOWER] = 2.0  # one lip point, y, in all 4 frames
+    assert float(mouth_l1(open_mouth, truth)) == pytest.approx(2.0 / 40)  # of 20 points x 2
+
+    torch.manual_seed(0)
+    gen = build_generator("tiny", template_dim=4)
+    mel, poses = torch.randn(2, 64, 64), torch.randn(2, 64, 2, 121)
+    plain = GeneratorNet(gen, 2, "bp")
+    out = plain(mel, poses, torch.tensor([0, 1]))
+    base = plain.losses(out, poses)[1]
+    weighted = GeneratorNet(gen, 2, "bp", lambda_mouth=3.0).losses(out, poses)[1]
+    assert "mouth" not in base
+    assert float(weighted["loss"]) == pytest.approx(
+        float(base["loss"]) + 3.0 * float(weighted["mouth"]), rel=1e-6)
+    with pytest.raises(ValueError, match="--mouth-loss"):
+        check_options(TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, mouth_loss=-1.0))

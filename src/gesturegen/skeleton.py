@@ -36,6 +36,7 @@ _FACE_CHILDREN = np.array([i for i in range(9, 79) if i != HEAD_ROOT])
 # Lip-sync points: OpenPose face 62 and 66, the inner lip centres.
 LIP_UPPER = 71
 LIP_LOWER = 75
+MOUTH_121 = slice(9 + 48, 9 + 68)  # OpenPose face 48-67: outer and inner lips
 LIP_UPPER_137 = 25 + 62
 LIP_LOWER_137 = 25 + 66
 

@@ -4,8 +4,8 @@ gesturegen.data.fit_presets [NAME ...]` rewrites presets.json (minutes on 2 core
 Each preset's free parameters (rest joint angles of both arms, the lift into gesture space,
 the per-clip rest variation and stroke spread, neck length, face scale, head yaw, habitual
 palm orientation) move the 3D body, never the 2D points, so bones stay rigid. The residuals:
-the mean 2D pose of the nose and arms, the std of elbows and wrists, the face's width and
-each hand's mean layout about its wrist, all in the real speaker's shoulder widths. A damped
+the mean 2D pose of the nose and arms, the std of elbows and wrists, the face's points and
+every hand point's mean, all in the real speaker's shoulder widths. A damped
 Gauss-Newton (Levenberg-Marquardt) with finite differences over a fixed set of simulated
 clips (common random numbers, so differences see the parameters, not the noise).
 """
@@ -39,6 +39,7 @@ HAND_SHAPE_GOAL = 34.0  # %, above the 30 asked for, below Oliver's 41: more var
 UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies stay under 5
 LR_CORR_MAX = 0.3  # the goal's 0.4 with a margin (Oliver's model: 0.09)
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
+THUMB_ANGLE = [53.13, 53.13]  # degrees: speaker3d.hand's default thumb direction
 
 
 def _bank(n: int):
@@ -84,6 +85,7 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["head_pitch"] = float(np.clip(x[37], -25.0, 25.0))
     p["torso_turn"] = float(np.clip(x[47] / 100.0, 0.1, 3.0))
     p["zoom_var"] = float(np.clip(x[48] / 100.0, 0.1, 2.5))
+    p["thumb_angle"] = np.clip(x[49:51], 20.0, 85.0).tolist()  # degrees, left, right
     return p
 
 
@@ -106,7 +108,8 @@ def _start(base: dict) -> np.ndarray:
                     + list(1000 * np.ravel(base.get("hand_root", ref["hand_root"])))
                     + [base.get("head_pitch", 0.0)] + list(joints[0]) + list(joints[1])
                     + [100 * hands[1], 100 * base.get("torso_turn", 1.0),
-                       100 * base.get("zoom_var", 1.0)], np.float64)
+                       100 * base.get("zoom_var", 1.0)]
+                    + list(base.get("thumb_angle", THUMB_ANGLE)), np.float64)
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
@@ -119,19 +122,17 @@ FACE_POINTS = 9 + np.array([0, 4, 8, 12, 16, 19, 24, 30, 36, 45, 48, 54])  # con
 
 def _residuals(poses: np.ndarray, real: dict) -> np.ndarray:
     """What the fit drives to zero, each in units of its tolerance: the body's mean pose
-    (0.005 SW), the arms' stds (3 % in log), the face's points and each hand's 21 points about
-    the body's wrist (0.015 SW: the goal is every point's mean within 0.1 SW), and the motion
-    figures."""
+    (0.005 SW), the arms' stds (3 % in log), the face's points and every hand point, neck-relative
+    (0.015 SW: the goal is every point's mean within 0.1 SW), and the motion figures."""
     syn = sp.pose_moments(poses)
     sw = real["shoulder_width"]
     mean_err = ((syn["mean"] - real["mean"])[sp.BODY_7] / sw / 0.005).ravel()
     arms = [1, 2, 3, 4, 5, 6]
     std_err = (np.log(syn["std"][arms] / real["std"][arms]) / 0.03).ravel()
     face_err = ((syn["mean"] - real["mean"])[FACE_POINTS] / sw / 0.02).ravel()
-    hands = []
-    for h, root in ((HAND_L, 6), (HAND_R, 3)):  # every hand point about the arm's wrist
-        hands += list((((syn["mean"][h] - syn["mean"][root])
-                        - (real["mean"][h] - real["mean"][root])) / sw / 0.015).ravel())
+    # every hand point where the goal measures it, neck-relative (about the arm's wrist the
+    # fit left the wrist's own 0.04 SW error on top of each point's)
+    hands = ((syn["mean"] - real["mean"])[np.r_[HAND_L, HAND_R]] / sw / 0.015).ravel()
     motion = _motion(poses)
     motion_err = [(motion[0] - SPEED_GOAL) / 0.1, (motion[1] - STROKE_GOAL) / 0.015,
                   (motion[2] - HAND_SHAPE_GOAL) / 2.0,
@@ -184,7 +185,8 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | 
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
             "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
-            "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn", "zoom_var")
+            "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn", "zoom_var",
+            "thumb_angle")
     return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
 
 
@@ -194,9 +196,10 @@ def _generic(fitted: dict) -> dict:
     out = {}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
                 "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
-                "hand_root", "head_pitch", "torso_turn", "zoom_var"):
-        shape = np.shape(sp.BASE[key]) if key != "hand_scale" else (2,)
-        out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, sp.BASE[key]),
+                "hand_root", "head_pitch", "torso_turn", "zoom_var", "thumb_angle"):
+        default = sp.BASE.get(key, THUMB_ANGLE)
+        shape = np.shape(default) if key != "hand_scale" else (2,)
+        out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, default),
                                                        np.float64), shape)
                             for n in names], 0).tolist()
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}

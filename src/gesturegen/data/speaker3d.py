@@ -105,13 +105,16 @@ def arm(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return el, el + FOREARM * fore, fore
 
 
-def hand(wrist, fore, pronation, wrist_flex, curl, spread=None) -> np.ndarray:
+def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None
+         ) -> np.ndarray:
     """Left-hand 21 points (F, 21, 3) in OpenPose order from the forearm and hand posture.
 
     pronation (F,) turns the palm about the forearm, wrist_flex (F,) bends the hand towards
     the palm, curl 0 (open) .. 1 (fist) flexes the finger joints: (F,) for every finger alike
     or (F, 5) per finger (thumb, index, middle, ring, pinky); spread (F,) 0 .. 1 splays the
-    fingers (default: 1 - the mean curl).
+    fingers (default: 1 - the mean curl); thumb_angle (degrees) is the thumb's direction in
+    the palm plane, from along the hand towards its thumb side (default 53.1: 0.6 along,
+    0.8 across).
     """
     up = np.broadcast_to([0.0, -1.0, 0.0], fore.shape)
     side = _unit(up - np.sum(up * fore, -1, keepdims=True) * fore)  # thumb up: handshake pose
@@ -140,7 +143,11 @@ def hand(wrist, fore, pronation, wrist_flex, curl, spread=None) -> np.ndarray:
             out[:, 6 + 4 * f + j] = p
     p = wrist + THUMB_CMC[0] * along + THUMB_CMC[1] * side + THUMB_CMC[2] * palm
     out[:, 1] = p
-    t0 = _unit(0.6 * along + 0.8 * side)  # in the palm plane, so each segment stays unit
+    if thumb_angle is None:
+        t0 = _unit(0.6 * along + 0.8 * side)  # in the palm plane, so each segment stays unit
+    else:
+        a = np.radians(thumb_angle)
+        t0 = _unit(np.cos(a) * along + np.sin(a) * side)
     th = np.radians(20.0) + c[:, 0] * np.radians(30.0)
     for j in range(3):
         d = np.cos(th * (j + 1))[:, None] * t0 + np.sin(th * (j + 1))[:, None] * palm

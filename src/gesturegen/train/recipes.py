@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gesturegen import skeleton
 from gesturegen.train.models import CLIP_FRAMES
 
 LAMBDA_REG = 1.0  # weight of the L1 regression loss (reference LAMBDA_REG)
@@ -22,6 +23,16 @@ def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     vel_p, vel_g = pred[:, 1:] - pred[:, :-1], poses[:, 1:] - poses[:, :-1]
     acc_p, acc_g = vel_p[:, 1:] - vel_p[:, :-1], vel_g[:, 1:] - vel_g[:, :-1]
     return F.l1_loss(vel_p, vel_g) + F.l1_loss(acc_p, acc_g)
+
+
+def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 of the 20 lip points alone (poses (B, F, 2, 121)).
+
+    Not in the paper: in the plain L1 the lips are 20 of 121 points and the generator spends
+    its capacity on the arms; its mouth then stays half open through pauses (7.5 px median
+    inner-lip gap in silent test frames, the data's 1.1). Weighting the lips asks for the
+    closure that lip sync needs (gesturegen's `--mouth-loss`, off by default)."""
+    return F.l1_loss(pred[..., skeleton.MOUTH_121], poses[..., skeleton.MOUTH_121])
 
 
 def template_kl(codes: torch.Tensor) -> torch.Tensor | None:
@@ -42,10 +53,10 @@ class GeneratorNet(nn.Module):
     """Generator plus its per-clip templates: learned (bp), fixed (vae) or none (regression)."""
 
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
-                 lambda_motion: float = 0.0):
+                 lambda_motion: float = 0.0, lambda_mouth: float = 0.0):
         super().__init__()
         self.model = generator
-        self.lambda_motion = lambda_motion
+        self.lambda_motion, self.lambda_mouth = lambda_motion, lambda_mouth
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
         if kind in ("bp", "frame-bp"):
@@ -69,6 +80,9 @@ class GeneratorNet(nn.Module):
         if self.lambda_motion:
             losses["motion"] = motion_l1(pred.float(), poses)
             loss = loss + self.lambda_motion * losses["motion"]
+        if self.lambda_mouth:
+            losses["mouth"] = mouth_l1(pred.float(), poses)
+            loss = loss + self.lambda_mouth * losses["mouth"]
         if self.kind in ("bp", "frame-bp"):
             kl = template_kl(code.float())
             if kl is not None:
