@@ -146,15 +146,19 @@ def cold_all(cmds: dict, repeat: int) -> dict:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+# The peak is this process's own VmHWM: getrusage's ru_maxrss would also count the forked
+# copy of the benchmark's parent (torch loaded, 1.7 GB) that exec replaced, a peak this
+# process never had. The MP4 route's encoder (ffmpeg) is a process of its own, not counted.
 HOUR_SCRIPT = """
-import resource, sys
+import sys
 import gesturegen
 from gesturegen.audio import read_wave
 from gesturegen.runtime import load_model
 wave, _ = read_wave(sys.argv[2])
 kp, meta = load_model(sys.argv[1]).synthesize(wave, seed=0)
 gesturegen.save(sys.argv[3], kp, meta, audio=wave)
-print(len(kp), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0]
+print(len(kp), int(hwm.split()[1]))
 """
 
 

@@ -40,6 +40,9 @@ UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies 
 LR_CORR_MAX = 0.3  # the goal's 0.4 with a margin (Oliver's model: 0.09)
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 THUMB_ANGLE = [53.13, 53.13]  # degrees: speaker3d.hand's default thumb direction
+# Parameter groups `--only=NAME` fits alone (indices of the vector _unpack reads). The hand's
+# own parameters move no body point, so a fitted body stays exactly where it was.
+GROUPS = {"hands": np.r_[21:25, 29, 46, 33:37, 49:51]}  # palm rest, size, root, thumb
 
 
 def _bank(n: int):
@@ -150,37 +153,41 @@ def _motion(poses: np.ndarray) -> tuple[float, float, float, float, float]:
             m["lr_corr"])
 
 
-def _jacobian(x, r, base, bank, real) -> np.ndarray:
-    jac = np.empty((r.size, x.size))
-    for i in range(x.size):
+def _jacobian(x, r, base, bank, real, free) -> np.ndarray:
+    jac = np.zeros((r.size, x.size))
+    for i in free:
         dx = np.zeros_like(x)
         dx[i] = STEP
         jac[:, i] = (_residuals(_simulate(_unpack(x + dx, base), bank), real) - r) / STEP
     return jac
 
 
-def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | None = None
-        ) -> dict:
+def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | None = None,
+        only: str | None = None) -> dict:
     """Fitted parameters of preset `name` (a real speaker) and its final residual norm;
-    from BASE, or from `start` (a preset's parameters: resuming an earlier fit)."""
+    from BASE, or from `start` (a preset's parameters: resuming an earlier fit); `only` names
+    a group of GROUPS to fit alone, the others held."""
     real = sp.real_stats(name)
     base = dict(sp.BASE, shoulder_px=real["shoulder_width"])
     x = _start({**base, **(start or {}), "shoulder_px": real["shoulder_width"]})
     r = _residuals(_simulate(_unpack(x, base), bank), real)
     damping, jac = 1.0, None
+    free = GROUPS[only] if only else np.arange(x.size)
     for it in range(iterations):
         if it % JACOBIAN_EVERY == 0:  # Broyden updates in between
-            jac = _jacobian(x, r, base, bank, real)
+            jac = _jacobian(x, r, base, bank, real, free)[:, free]
         h = jac.T @ jac
         while True:
             step = np.linalg.solve(h + damping * np.diag(np.diag(h) + 1e-6), -jac.T @ r)
-            r_new = _residuals(_simulate(_unpack(x + step, base), bank), real)
+            moved = x.copy()
+            moved[free] += step
+            r_new = _residuals(_simulate(_unpack(moved, base), bank), real)
             if r_new @ r_new < r @ r or damping > 1e4:
                 break
             damping *= 4.0
         jac += np.outer(r_new - r - jac @ step, step) / (step @ step)
         if r_new @ r_new < r @ r:
-            x, r, damping = x + step, r_new, max(damping / 3.0, 1e-3)
+            x, r, damping = moved, r_new, max(damping / 3.0, 1e-3)
         log(f"{name}: iteration {it + 1}, residual {np.sqrt(r @ r / r.size):.3f}")
     out = _unpack(x, base)
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
@@ -205,27 +212,32 @@ def _generic(fitted: dict) -> dict:
     return out | {"shoulder_px": sp.BASE["shoulder_px"], "head_yaw": 0.0}
 
 
-def _fit_one(job: tuple[str, int, bool, int]) -> tuple[str, dict]:
-    name, iterations, resume, clips = job
+def _fit_one(job: tuple) -> tuple[str, dict]:
+    name, iterations, resume, clips, only = job
     start = sp._fitted().get(name) if resume else None
     return name, fit(name, _bank(clips), iterations, log=lambda m: print(m, flush=True),
-                     start=start)
+                     start=start, only=only)
 
 
 def main(argv=None) -> None:
     """Arguments: speaker names (default: all), --resume (start from each speaker's fitted
     preset instead of BASE), --iterations=N, --clips=N (the bank: more clips, slower, but
-    less of the bank's own noise fitted: refine a resumed fit with a large one)."""
+    less of the bank's own noise fitted: refine a resumed fit with a large one), --only=hands
+    (with --resume: refit the hands' own parameters alone, the body held)."""
     args = list(argv if argv is not None else sys.argv[1:])
     resume = "--resume" in args
-    opt = {a.split("=", 1)[0]: int(a.split("=", 1)[1]) for a in args if "=" in a}
+    only = next((a.split("=", 1)[1] for a in args if a.startswith("--only=")), None)
+    if only is not None and (only not in GROUPS or not resume):
+        raise SystemExit(f"--only takes one of {', '.join(GROUPS)}, with --resume")
+    opt = {a.split("=", 1)[0]: int(a.split("=", 1)[1]) for a in args
+           if "=" in a and not a.startswith("--only=")}
     iterations, clips = opt.get("--iterations", ITERATIONS), opt.get("--clips", FIT_CLIPS)
     names = [a for a in args if not a.startswith("--")] or sp.real_speakers()
     unknown = [n for n in names if n not in sp.real_speakers()]
     if unknown:
         raise SystemExit(f"unknown speakers {unknown}; the statistics have {sp.real_speakers()}")
     with ProcessPoolExecutor(max_workers=min(2, len(names))) as pool:
-        jobs = [pool.submit(_fit_one, (n, iterations, resume, clips)) for n in names]
+        jobs = [pool.submit(_fit_one, (n, iterations, resume, clips, only)) for n in names]
         for job in as_completed(jobs):  # each fit is written as it ends
             name, params = job.result()
             _write({name: params})
