@@ -1,12 +1,14 @@
 """`batch --jobs 2` against `batch --cluster local` with 2 Ray workers, side by side in one run.
 
     python benchmarks/bench_cluster.py [--work DIR] [--files 32] [--minutes 1] [--model NAME]
+                                       [--repeats 3]
 
 Inputs: --files files of --minutes each, made by looping examples/speech.wav (each file
 starts at another offset, so no two are the same). Rows: the local pool with 2 jobs; the
 Ray run with the cluster's start counted and without it (the cluster is started first,
 timed alone, and stays idle while the pool runs; the batch then joins it); the per-file
-overhead of Ray against the pool, in %.
+overhead of Ray against the pool, in %. Each run is repeated, pool and Ray in turn, and the
+medians are reported (this machine is noisy).
 Both runs must write the same bytes; the benchmark says so or fails.
 """
 
@@ -63,6 +65,7 @@ def main(argv=None) -> None:
     ap.add_argument("--files", type=int, default=32)
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--model", default="default")
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     import ray  # the cluster extra: pip install 'gesturegen[cluster]'
 
@@ -74,17 +77,20 @@ def main(argv=None) -> None:
     ray.init(num_cpus=WORKERS, include_dashboard=False, object_store_memory=100 * 1024 ** 2,
              log_to_driver=False, logging_level=logging.WARNING)
     start = time.perf_counter() - t0
+    pools, rays = [], []
     try:
-        pool = _timed(out_dir=args.work / "pool", **common)
-        print(f"batch --jobs 2: {pool:.1f} s", flush=True)
-        on_ray = _timed(out_dir=args.work / "ray", cluster="local", **common)
+        for _ in range(args.repeats):  # interleaved, so a slow spell hits both alike
+            pools.append(_timed(out_dir=args.work / "pool", **common))
+            rays.append(_timed(out_dir=args.work / "ray", cluster="local", **common))
+            print(f"batch --jobs 2: {pools[-1]:.1f} s, --cluster: {rays[-1]:.1f} s", flush=True)
     finally:
         ray.shutdown()
+    pool, on_ray = float(np.median(pools)), float(np.median(rays))
     if not _same(args.work / "pool", args.work / "ray"):
         raise SystemExit("the Ray run wrote other bytes than the local pool")
     n = args.files
-    print(f"{n} files x {args.minutes:g} min, model {args.model}, {WORKERS} workers; "
-          f"outputs byte-identical")
+    print(f"{n} files x {args.minutes:g} min, model {args.model}, {WORKERS} workers, medians "
+          f"of {args.repeats}; outputs byte-identical")
     print(f"| run | wall s | s per file |\n|---|---|---|")
     print(f"| batch --jobs 2 | {pool:.1f} | {pool / n:.3f} |")
     print(f"| batch --cluster local (start included) | {start + on_ray:.1f} | "

@@ -15,7 +15,11 @@ from click.testing import CliRunner
 import gesturegen
 from gesturegen.cli import main
 
-ray = pytest.importorskip("ray", reason="the cluster extra (ray) is not installed")
+# CI sets this where it installed the cluster extra: there a missing Ray is a failure, not a skip.
+if os.environ.get("GESTUREGEN_CLUSTER_TESTS") == "required":
+    import ray
+else:
+    ray = pytest.importorskip("ray", reason="the cluster extra (ray) is not installed")
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 SRC = Path(gesturegen.__file__).parents[1]  # the sources under test, for subprocesses

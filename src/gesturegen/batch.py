@@ -233,13 +233,14 @@ def run_batch(in_dir, out_dir, model="default", fmt: str = "json", jobs: int = 1
 
 
 def _collect(tasks, jobs, progress, result, cluster=None, out_dir=None) -> None:
+    outcomes = _execute(tasks, jobs, cluster, out_dir)  # a cluster connects here, before the bar
     bar = None
     if progress and tasks:
         from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
         bar = tqdm(total=len(tasks), unit="file", file=sys.stderr, leave=False)
     try:
-        for rel, error in _execute(tasks, jobs, cluster, out_dir):
+        for rel, error in outcomes:
             (result.done.append(rel) if error is None else result.failed.append((rel, error)))
             if bar is not None:
                 bar.update(1)
@@ -249,11 +250,9 @@ def _collect(tasks, jobs, progress, result, cluster=None, out_dir=None) -> None:
 
 
 def _execute(tasks, jobs: int, cluster=None, out_dir=None):
+    """An iterator of (key, error or None) over the tasks, as they finish."""
     if cluster and tasks:
-        yield from run_on_cluster(tasks, cluster, jobs, out_dir, _one)
-        return
+        return run_on_cluster(tasks, cluster, jobs, out_dir, _one)
     if jobs <= 1 or len(tasks) <= 1:
-        for task in tasks:
-            yield task[3], _one(task)
-        return
-    yield from Pool(min(jobs, len(tasks))).run(_one, [(t[3], t) for t in tasks])
+        return ((task[3], _one(task)) for task in tasks)
+    return Pool(min(jobs, len(tasks))).run(_one, [(t[3], t) for t in tasks])

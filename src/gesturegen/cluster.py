@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import logging
 import os
+import socket
 from pathlib import Path
 
 from gesturegen.resume import remove_stale_temporaries
@@ -14,6 +15,7 @@ LOCAL = "local"  # --cluster value that starts a cluster on this machine
 LOCAL_STARTS = 2  # Ray gives its daemons a fixed 30 s to come up; a busy machine may need two
 MIN_OBJECT_STORE = 100 * 1024 ** 2  # bytes; tasks and results are a few hundred bytes each
 EXTRA_HINT = "pip install 'gesturegen[cluster]'"
+PROBE_SECONDS = 5.0  # a head node that does not accept a TCP connection in this long is not up
 
 __all__ = ["LOCAL", "require_ray", "run_on_cluster"]
 
@@ -46,6 +48,20 @@ class FileWorker:
         return self.work(task)
 
 
+def _unreachable(address: str) -> str | None:
+    """Why HOST:PORT (or ray://HOST:PORT) takes no TCP connection, or None if it does (or the
+    address is another of Ray's forms, such as `auto`). Ray itself retries a dead address for
+    about ten minutes before it gives up; a refused or silent port is known at once."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return None
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_SECONDS).close()
+    except OSError as e:
+        return e.strerror or type(e).__name__
+    return None
+
+
 def _connect(ray, address: str, jobs: int) -> bool:
     """Start or join a cluster; True when this call connected (so it also disconnects)."""
     if ray.is_initialized():
@@ -57,6 +73,11 @@ def _connect(ray, address: str, jobs: int) -> bool:
         what, tries = "cannot start a local Ray cluster", LOCAL_STARTS
     else:
         how, what, tries = {"address": address}, "cannot connect to a Ray cluster there", 1
+    hint = "start one with `ray start --head` and pass the address it prints, or use " \
+           "--cluster local"
+    why = None if address == LOCAL else _unreachable(address)
+    if why is not None:
+        raise RuntimeError(f"--cluster {address}: {what} ({why}); {hint}")
     for attempt in range(1, tries + 1):
         try:
             ray.init(**how, **quiet)
@@ -64,9 +85,8 @@ def _connect(ray, address: str, jobs: int) -> bool:
         except Exception as e:  # noqa: BLE001 - Ray raises plain Exception on a failed start
             ray.shutdown()  # what the failed start left running
             if attempt == tries:
-                raise RuntimeError(f"--cluster {address}: {what} ({' '.join(str(e).split())}); "
-                                   f"start one with `ray start --head` and pass the address "
-                                   f"it prints, or use --cluster local") from e
+                raise RuntimeError(f"--cluster {address}: {what} "
+                                   f"({' '.join(str(e).split())}); {hint}") from e
     return True
 
 
@@ -78,7 +98,9 @@ def _absolute(task: tuple) -> tuple:
 
 
 def run_on_cluster(tasks, address: str, jobs: int, out_dir, work):
-    """Yield (key, outcome) for each batch task as its worker finishes it, in completion order.
+    """Connect to the cluster now (so a bad address is an error before any progress shows) and
+    return an iterator of (key, outcome) for each batch task as its worker finishes it, in
+    completion order.
 
     `jobs` > 1 caps the workers (and sizes a local cluster); otherwise every CPU the cluster
     has gets one. Each worker holds one task at a time, so stopping loses little work; a
@@ -86,9 +108,18 @@ def run_on_cluster(tasks, address: str, jobs: int, out_dir, work):
     left half-written in out_dir removed (the batch holds out_dir's lock throughout).
     `work(task) -> error message or None` is the batch's per-file function."""
     ray = require_ray()
-    todo = collections.deque(_absolute(t) for t in tasks)
     connected = _connect(ray, address, jobs)
-    pool = _Workers(ray, todo[0][0] if todo else "", jobs, work)
+    return _outcomes(ray, connected, collections.deque(_absolute(t) for t in tasks), jobs,
+                     out_dir, work)
+
+
+def _outcomes(ray, connected: bool, todo, jobs: int, out_dir, work):
+    try:
+        pool = _Workers(ray, todo[0][0] if todo else "", jobs, work)
+    except BaseException:
+        if connected:
+            ray.shutdown()
+        raise
     try:
         while todo or pool.held:
             pool.feed(todo)

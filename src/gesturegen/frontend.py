@@ -87,8 +87,30 @@ def mel_filterbank(sample_rate: int = SAMPLE_RATE, n_fft: int = N_FFT, n_mels: i
 
 
 @lru_cache(maxsize=1)
-def _fb32() -> np.ndarray:
-    return np.ascontiguousarray(mel_filterbank(), dtype=np.float32)
+def _fb_bands() -> tuple[np.ndarray, np.ndarray]:
+    """The filterbank as (bins, weights), each (width, N_MELS): band m's j-th FFT bin and its
+    float32 weight, zero-padded to the widest band (15 of the 257 bins)."""
+    fb = mel_filterbank()
+    rows = [np.flatnonzero(row) for row in fb]
+    width = max(1, max(r.size for r in rows))
+    bins = np.zeros((width, fb.shape[0]), np.intp)
+    weights = np.zeros((width, fb.shape[0]), np.float32)
+    for m, r in enumerate(rows):
+        bins[:r.size, m], weights[:r.size, m] = r, fb[m, r]
+    return bins, weights
+
+
+def _apply_filterbank(power: np.ndarray) -> np.ndarray:
+    """(T, N_FFT // 2 + 1) power to (N_MELS, T) mel, summed in a fixed order without BLAS.
+
+    A BLAS matmul's rounding depends on its thread count and on the CPU's kernel, so the same
+    audio would give other keypoints (by a rounding step) in a one-thread worker or on another
+    node; the filters are 98 % zeros, so the banded sum is no slower."""
+    bins, weights = _fb_bands()
+    mel = np.zeros((power.shape[0], weights.shape[1]), np.float32)
+    for b, w in zip(bins, weights):
+        mel += power[:, b] * w
+    return np.ascontiguousarray(mel.T)
 
 
 @lru_cache(maxsize=1)
@@ -122,4 +144,4 @@ def mel_spectrogram(wave) -> np.ndarray:
     # within ~1e-6 of a float64 reference, far inside torchaudio's own float32 error.
     spec = np.fft.rfft(frames * _window(), axis=-1)
     power = spec.real ** 2 + spec.imag ** 2  # (T, N_FFT // 2 + 1)
-    return np.ascontiguousarray(_fb32() @ power.T, dtype=np.float32)
+    return _apply_filterbank(power.astype(np.float32, copy=False))
