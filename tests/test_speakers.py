@@ -108,6 +108,22 @@ def test_bones_rigid_and_joints_in_range_for_a_preset(name):
             assert length.max() - length.min() < 1e-9, (i, j)
 
 
+def test_thumb_direction_moves_the_thumb_alone_with_rigid_segments():
+    f = 5
+    rng = np.random.default_rng(0)
+    fore = rng.normal(size=(f, 3))
+    fore /= np.linalg.norm(fore, axis=-1, keepdims=True)
+    args = (rng.normal(size=(f, 3)), fore, rng.uniform(-1, 1, f), rng.uniform(-0.5, 0.5, f),
+            rng.uniform(0, 1, (f, 5)), rng.uniform(0, 1, f))
+    plain = s3.hand(*args)
+    np.testing.assert_allclose(s3.hand(*args, thumb_angle=53.13), plain, atol=1e-4)
+    turned = s3.hand(*args, thumb_angle=30.0)
+    moved = np.linalg.norm(turned - plain, axis=-1).max(0)
+    assert (moved[2:5] > 1e-3).all() and (moved[[0, 1]] == 0).all() and (moved[5:] == 0).all()
+    seg = lambda h: np.linalg.norm(np.diff(h[:, 1:5], axis=1), axis=-1)  # noqa: E731
+    np.testing.assert_allclose(seg(turned), seg(plain), atol=1e-12)
+
+
 def test_motion_is_made_of_gestures():
     poses, _, _ = _set("oliver", 24)
     speeds, lr, shapes = [], [], []

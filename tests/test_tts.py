@@ -186,3 +186,25 @@ def test_cli_augment_and_tts_errors(tmp_path, monkeypatch):
     monkeypatch.setattr(tts, "installed", lambda: {})
     result = run("-o", tmp_path / "b", "--clips", 2, "--audio", "tts")
     assert result.exit_code == 1 and result.output.startswith("error: no TTS engine")
+
+
+def test_a_session_pauses_between_phrases_like_real_talk():
+    # A stand-in engine: each call says its text as one second of tone per sentence.
+    calls = []
+
+    def say(text):
+        n = text.count(".") + text.count("?") + text.count("!")
+        calls.append(n)
+        return np.full(n * SAMPLE_RATE, 0.5, np.float32)
+
+    from gesturegen.data.espeak import speak_session
+
+    wave = speak_session(120 * SAMPLE_RATE, np.random.default_rng(0), "en", say, "tone")
+    assert set(calls) <= {1, 2, 3} and len(set(calls)) == 3  # phrases of 1-3 sentences
+    silent = np.concatenate([[False], wave == 0, [False]]).astype(np.int8)
+    starts, ends = np.flatnonzero(np.diff(silent) == 1), np.flatnonzero(np.diff(silent) == -1)
+    pauses = (ends - starts) / SAMPLE_RATE
+    assert len(pauses) == len(calls)  # one pause after every phrase
+    assert pauses.min() >= 0.15 and pauses.max() <= 2.5
+    long = (pauses >= 0.8).mean()  # long pauses, in which hands rest and the mouth shuts
+    assert 0.15 < long < 0.55, long

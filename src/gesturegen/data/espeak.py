@@ -113,18 +113,26 @@ def espeak_stream(n_samples: int, rng: np.random.Generator,
     return stream, {"language": language, "voice": voice, "rate": rate, "pitch": pitch}
 
 
+def pause_seconds(rng: np.random.Generator) -> float:
+    """A pause between phrases: short breaths (0.15-0.6 s) and, one time in three, the long
+    pauses of real talk (0.8-2.5 s) in which a speaker's hands come to rest and the mouth
+    closes; TTS alone pauses only briefly between sentences, so a model trained on it never
+    learns silence."""
+    if rng.random() < 1 / 3:
+        return float(rng.uniform(0.8, 2.5))
+    return float(rng.uniform(0.15, 0.6))
+
+
 def speak_session(n_samples: int, rng: np.random.Generator, language: str, say,
                   name: str) -> np.ndarray:
-    """At least `n_samples` of `say(text) -> wave` reading random sentences of `language`,
-    with pauses between the calls, scaled to a peak of 0.4-0.8."""
+    """At least `n_samples` of `say(text) -> wave` reading phrases of 1-3 random sentences of
+    `language` with pauses between them (`pause_seconds`), scaled to a peak of 0.4-0.8."""
     parts, total = [], 0
     while total < n_samples:
-        # ~2.5 s per sentence at 150 wpm; ask for what is missing plus a margin, in one call.
-        n_sent = max(2, int((n_samples - total) / SAMPLE_RATE / 2.0) + 1)
-        wave = say(sentences(language, rng, n_sent))
+        wave = say(sentences(language, rng, int(rng.integers(1, 4))))
         if wave.size == 0:
             raise RuntimeError(f"{name} produced no audio")
-        pause = np.zeros(int(rng.uniform(0.1, 0.6) * SAMPLE_RATE), np.float32)
+        pause = np.zeros(int(pause_seconds(rng) * SAMPLE_RATE), np.float32)
         parts += [wave, pause]
         total += wave.size + pause.size
     stream = np.concatenate(parts)

@@ -40,9 +40,11 @@ UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies 
 LR_CORR_MAX = 0.3  # the goal's 0.4 with a margin (Oliver's model: 0.09)
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
 THUMB_ANGLE = [53.13, 53.13]  # degrees: speaker3d.hand's default thumb direction
+THUMB_ROOT = [[0.0, 0.0], [0.0, 0.0]]  # m: the thumb's base where speaker3d puts it
+FIT_DEFAULTS = {"thumb_angle": THUMB_ANGLE, "thumb_root": THUMB_ROOT}  # fitted, not in BASE
 # Parameter groups `--only=NAME` fits alone (indices of the vector _unpack reads). The hand's
 # own parameters move no body point, so a fitted body stays exactly where it was.
-GROUPS = {"hands": np.r_[21:25, 29, 46, 33:37, 49:51]}  # palm rest, size, root, thumb
+GROUPS = {"hands": np.r_[21:25, 29, 46, 33:37, 49:55]}  # palm rest, size, root, thumb
 
 
 def _bank(n: int):
@@ -88,7 +90,8 @@ def _unpack(x: np.ndarray, base: dict) -> dict:
     p["head_pitch"] = float(np.clip(x[37], -25.0, 25.0))
     p["torso_turn"] = float(np.clip(x[47] / 100.0, 0.1, 3.0))
     p["zoom_var"] = float(np.clip(x[48] / 100.0, 0.1, 2.5))
-    p["thumb_angle"] = np.clip(x[49:51], 20.0, 85.0).tolist()  # degrees, left, right
+    p["thumb_angle"] = np.clip(x[49:51], -30.0, 85.0).tolist()  # degrees, left, right
+    p["thumb_root"] = (np.clip(x[51:55], -40.0, 40.0) / 1000.0).reshape(2, 2).tolist()  # mm
     return p
 
 
@@ -112,7 +115,8 @@ def _start(base: dict) -> np.ndarray:
                     + [base.get("head_pitch", 0.0)] + list(joints[0]) + list(joints[1])
                     + [100 * hands[1], 100 * base.get("torso_turn", 1.0),
                        100 * base.get("zoom_var", 1.0)]
-                    + list(base.get("thumb_angle", THUMB_ANGLE)), np.float64)
+                    + list(base.get("thumb_angle", THUMB_ANGLE))
+                    + list(1000 * np.ravel(base.get("thumb_root", THUMB_ROOT))), np.float64)
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
@@ -193,7 +197,7 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | 
     keys = ("shoulder_px", "rest", "lift", "rest_var", "spread", "neck_length", "face_scale",
             "head_yaw", "hand_rest", "tempo", "hand_var", "beat_gain", "torso_motion",
             "hand_scale", "shoulder_drop", "hand_root", "head_pitch", "torso_turn", "zoom_var",
-            "thumb_angle")
+            "thumb_angle", "thumb_root")
     return {k: out[k] for k in keys} | {"fit_rms": float(np.sqrt(r @ r / r.size))}
 
 
@@ -203,8 +207,8 @@ def _generic(fitted: dict) -> dict:
     out = {}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
                 "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
-                "hand_root", "head_pitch", "torso_turn", "zoom_var", "thumb_angle"):
-        default = sp.BASE.get(key, THUMB_ANGLE)
+                "hand_root", "head_pitch", "torso_turn", "zoom_var", "thumb_angle", "thumb_root"):
+        default = {**FIT_DEFAULTS, **sp.BASE}[key]
         shape = np.shape(default) if key != "hand_scale" else (2,)
         out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, default),
                                                        np.float64), shape)

@@ -105,8 +105,8 @@ def arm(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return el, el + FOREARM * fore, fore
 
 
-def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None
-         ) -> np.ndarray:
+def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None,
+         thumb_root=(0.0, 0.0)) -> np.ndarray:
     """Left-hand 21 points (F, 21, 3) in OpenPose order from the forearm and hand posture.
 
     pronation (F,) turns the palm about the forearm, wrist_flex (F,) bends the hand towards
@@ -114,7 +114,8 @@ def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None
     or (F, 5) per finger (thumb, index, middle, ring, pinky); spread (F,) 0 .. 1 splays the
     fingers (default: 1 - the mean curl); thumb_angle (degrees) is the thumb's direction in
     the palm plane, from along the hand towards its thumb side (default 53.1: 0.6 along,
-    0.8 across).
+    0.8 across); thumb_root (metres, along the hand and towards its thumb side) moves the
+    thumb's base joint from THUMB_CMC.
     """
     up = np.broadcast_to([0.0, -1.0, 0.0], fore.shape)
     side = _unit(up - np.sum(up * fore, -1, keepdims=True) * fore)  # thumb up: handshake pose
@@ -141,7 +142,8 @@ def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None
             d = np.cos(theta)[:, None] * d0 + np.sin(theta)[:, None] * palm
             p = p + PHALANX[f, j] * d
             out[:, 6 + 4 * f + j] = p
-    p = wrist + THUMB_CMC[0] * along + THUMB_CMC[1] * side + THUMB_CMC[2] * palm
+    p = wrist + ((THUMB_CMC[0] + thumb_root[0]) * along + (THUMB_CMC[1] + thumb_root[1]) * side
+                 + THUMB_CMC[2] * palm)
     out[:, 1] = p
     if thumb_angle is None:
         t0 = _unit(0.6 * along + 0.8 * side)  # in the palm plane, so each segment stays unit

@@ -166,6 +166,7 @@ def _limb_points(states, rng, n, preset: dict) -> np.ndarray:
     drop = preset.get("shoulder_drop", [0.015, 0.015])
     root = preset.get("hand_root", [[0.0, 0.0], [0.0, 0.0]])
     thumbs = preset.get("thumb_angle", [None, None])
+    thumb_roots = preset.get("thumb_root", [[0.0, 0.0], [0.0, 0.0]])
     pts = np.zeros((n, NUM_KEYPOINTS, 3))
     drift = _drift(rng, n, 4, np.radians([4.0, 3.0, 4.0, 3.0]))
     # (side index, shoulder, elbow, wrist, hand slice start, mirror sign)
@@ -176,7 +177,7 @@ def _limb_points(states, rng, n, preset: dict) -> np.ndarray:
         fingers = s3.hand(wrist, fore, st[:, g.PRONATION] + drift[:, 2 * side],
                           st[:, g.WRIST_FLEX] + drift[:, 2 * side + 1],
                           np.clip(st[:, g.CURL], 0.0, 1.0), np.clip(st[:, g.SPREAD], 0.0, 1.0),
-                          thumbs[side])
+                          thumbs[side], thumb_roots[side])
         fingers = wrist[:, None] + hand_scale * (fingers - wrist[:, None])
         if np.any(root[side]):  # the hand's frame: along it, across it (thumb side), palm
             along = _unit(fingers[:, 9] - wrist)
