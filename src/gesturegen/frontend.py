@@ -105,7 +105,8 @@ def _apply_filterbank(power: np.ndarray) -> np.ndarray:
 
     A BLAS matmul's rounding depends on its thread count and on the CPU's kernel, so the same
     audio would give other keypoints (by a rounding step) in a one-thread worker or on another
-    node; the filters are 98 % zeros, so the banded sum is no slower."""
+    node. The filters are 98 % zeros; the banded sum costs 2-3 ms per 10 s of audio where
+    the matmul took 0.5 ms, under 1 % of a synthesis."""
     bins, weights = _fb_bands()
     mel = np.zeros((power.shape[0], weights.shape[1]), np.float32)
     for b, w in zip(bins, weights):
