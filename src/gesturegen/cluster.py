@@ -114,19 +114,16 @@ def run_on_cluster(tasks, address: str, jobs: int, out_dir, work):
 
 
 def _outcomes(ray, connected: bool, todo, jobs: int, out_dir, work):
+    pool = None
     try:
         pool = _Workers(ray, todo[0][0] if todo else "", jobs, work)
-    except BaseException:
-        if connected:
-            ray.shutdown()
-        raise
-    try:
         while todo or pool.held:
             pool.feed(todo)
             yield from pool.wait(todo)
     finally:
         try:
-            pool.stop()
+            if pool is not None:
+                pool.stop()
         finally:
             if connected:
                 ray.shutdown()
