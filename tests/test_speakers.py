@@ -196,3 +196,18 @@ def test_cli_like_preset(tmp_path):
                                  "-o", str(sheet)])
     assert result.exit_code == 0, result.output
     assert sheet.stat().st_size > 1000
+
+
+def test_thumb_base_shift_translates_the_thumb_alone():
+    f = 4
+    rng = np.random.default_rng(1)
+    fore = rng.normal(size=(f, 3))
+    fore /= np.linalg.norm(fore, axis=-1, keepdims=True)
+    args = (rng.normal(size=(f, 3)), fore, rng.uniform(-1, 1, f), np.zeros(f),
+            rng.uniform(0, 1, f))
+    plain, shifted = s3.hand(*args), s3.hand(*args, thumb_root=(0.02, -0.01))
+    delta = shifted - plain
+    assert (delta[:, [0] + list(range(5, 21))] == 0).all()  # wrist and fingers stay put
+    # the thumb's four points move together by 2 cm along the hand, 1 cm away from its side
+    np.testing.assert_allclose(delta[:, 2:5], delta[:, 1:2].repeat(3, axis=1), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(delta[:, 1], axis=-1), np.hypot(0.02, 0.01))

@@ -21,6 +21,7 @@ import numpy as np
 
 from gesturegen import realism
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES
+from gesturegen.data import speaker3d as s3
 from gesturegen.data import speakers as sp
 from gesturegen.data.babble import babble
 from gesturegen.data.features import analyse
@@ -39,8 +40,8 @@ HAND_SHAPE_GOAL = 34.0  # %, above the 30 asked for, below Oliver's 41: more var
 UPPER_ARM_CV = 4.3  # %, Oliver's (foreshortening of a rigid bone); real bodies stay under 5
 LR_CORR_MAX = 0.3  # the goal's 0.4 with a margin (Oliver's model: 0.09)
 HAND_L, HAND_R = np.arange(79, 100), np.arange(100, 121)
-THUMB_ANGLE = [53.13, 53.13]  # degrees: speaker3d.hand's default thumb direction
-THUMB_ROOT = [[0.0, 0.0], [0.0, 0.0]]  # m: the thumb's base where speaker3d puts it
+THUMB_ANGLE = [s3.THUMB_ANGLE] * 2  # speaker3d.hand's defaults, left and right
+THUMB_ROOT = [list(s3.THUMB_ROOT)] * 2
 FIT_DEFAULTS = {"thumb_angle": THUMB_ANGLE, "thumb_root": THUMB_ROOT}  # fitted, not in BASE
 # Parameter groups `--only=NAME` fits alone (indices of the vector _unpack reads). The hand's
 # own parameters move no body point, so a fitted body stays exactly where it was.

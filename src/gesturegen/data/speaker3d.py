@@ -21,6 +21,8 @@ PHALANX = np.array([[0.040, 0.025, 0.020], [0.045, 0.028, 0.022],
 FINGER_SPREAD = np.radians([8.0, 0.0, -7.0, -14.0])  # index..pinky, splay when open
 THUMB_CMC = np.array([0.025, 0.020, 0.010])  # along, thumb side, palm side (metres)
 THUMB = np.array([0.040, 0.032, 0.027])  # CMC-MCP, MCP-IP, IP-tip
+THUMB_ANGLE = 53.13  # degrees: the thumb's default direction (0.6 along, 0.8 across), rounded
+THUMB_ROOT = (0.0, 0.0)  # m: the default shift of the thumb's base from THUMB_CMC
 BONES_137 = [(1, 2), (1, 5), (2, 3), (3, 4), (5, 6), (6, 7)]  # rigid body bones, 137 indexing
 
 
@@ -106,7 +108,7 @@ def arm(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def hand(wrist, fore, pronation, wrist_flex, curl, spread=None, thumb_angle=None,
-         thumb_root=(0.0, 0.0)) -> np.ndarray:
+         thumb_root=THUMB_ROOT) -> np.ndarray:
     """Left-hand 21 points (F, 21, 3) in OpenPose order from the forearm and hand posture.
 
     pronation (F,) turns the palm about the forearm, wrist_flex (F,) bends the hand towards

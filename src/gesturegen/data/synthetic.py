@@ -166,7 +166,7 @@ def _limb_points(states, rng, n, preset: dict) -> np.ndarray:
     drop = preset.get("shoulder_drop", [0.015, 0.015])
     root = preset.get("hand_root", [[0.0, 0.0], [0.0, 0.0]])
     thumbs = preset.get("thumb_angle", [None, None])
-    thumb_roots = preset.get("thumb_root", [[0.0, 0.0], [0.0, 0.0]])
+    thumb_roots = preset.get("thumb_root", [s3.THUMB_ROOT] * 2)
     pts = np.zeros((n, NUM_KEYPOINTS, 3))
     drift = _drift(rng, n, 4, np.radians([4.0, 3.0, 4.0, 3.0]))
     # (side index, shoulder, elbow, wrist, hand slice start, mirror sign)
