@@ -90,3 +90,21 @@ def test_mouth_loss_sees_only_the_lips_and_adds_its_weight():
         float(base["loss"]) + 3.0 * float(weighted["mouth"]), rel=1e-6)
     with pytest.raises(ValueError, match="--mouth-loss"):
         check_options(TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, mouth_loss=-1.0))
+
+
+def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
+    from gesturegen.train.recipes import energy_l1, motion_l1
+
+    wave = torch.sin(2 * math.pi * torch.arange(68, dtype=torch.float32) / 16)
+    truth = wave[None, :64, None, None].expand(1, 64, 2, 121)
+    late = wave[None, 4:, None, None].expand(1, 64, 2, 121)  # a quarter period late
+    still = torch.zeros_like(truth)
+    # the same four periods: equal spread, speeds within an edge frame's difference
+    assert float(energy_l1(late, truth)) < 0.01 * float(energy_l1(still, truth))
+    assert float(motion_l1(late, truth)) > 0.1  # the velocity L1 punishes the timing
+    speed = (truth[:, 1:] - truth[:, :-1]).abs().mean()
+    assert float(energy_l1(still, truth)) == pytest.approx(
+        float(truth.std(dim=1).mean() + speed), rel=1e-5)
+    # half the amplitude: half of each statistic is missing
+    assert float(energy_l1(truth / 2, truth)) == pytest.approx(
+        float(energy_l1(still, truth)) / 2, rel=1e-5)

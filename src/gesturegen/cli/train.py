@@ -60,6 +60,10 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
 @click.option("--mouth-loss", type=float, default=0.0, show_default=True,
               help="Weight of an extra L1 on the 20 lip points (shuts the mouth in pauses; "
                    "0 = the paper's loss).")
+@click.option("--energy-loss", type=float, default=0.0, show_default=True,
+              help="Weight of an L1 on each clip's motion spread and mean speed, blind to "
+                   "timing (asks for the ground truth's amount of motion; 0 = the paper's "
+                   "loss).")
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")
@@ -69,8 +73,8 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss, kl_weight,
-          init):
+          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
+          energy_loss, kl_weight, init):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -90,7 +94,8 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         motion_gan=motion_gan, gan_on=gan_on, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
-        mouth_loss=mouth_loss, kl_weight=kl_weight, init=init, quiet=quiet)
+        mouth_loss=mouth_loss, energy_loss=energy_loss, kl_weight=kl_weight, init=init,
+        quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:
         losses = "  ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())

@@ -25,6 +25,21 @@ def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(vel_p, vel_g) + F.l1_loss(acc_p, acc_g)
 
 
+def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 between each clip's motion statistics and the ground truth's, per coordinate: the
+    spread over time (std) and the mean speed (|frame difference|), summed.
+
+    Not in the paper: these are blind to timing, so unlike the velocity L1 (`motion_l1`,
+    which a model that cannot time a stroke meets best by not moving) they only ask the clip
+    to move as much and over as wide a space as its ground truth does, the part of the
+    motion that an L1 on poses averages away on one-to-many data (gesturegen's
+    `--energy-loss`, off by default)."""
+    spread = F.l1_loss(pred.std(dim=1), poses.std(dim=1))
+    speed = F.l1_loss((pred[:, 1:] - pred[:, :-1]).abs().mean(dim=1),
+                      (poses[:, 1:] - poses[:, :-1]).abs().mean(dim=1))
+    return spread + speed
+
+
 def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """L1 of the 20 lip points alone (poses (B, F, 2, 121)).
 
@@ -53,10 +68,12 @@ class GeneratorNet(nn.Module):
     """Generator plus its per-clip templates: learned (bp), fixed (vae) or none (regression)."""
 
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
-                 lambda_motion: float = 0.0, lambda_mouth: float = 0.0):
+                 lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
+                 lambda_energy: float = 0.0):
         super().__init__()
         self.model = generator
         self.lambda_motion, self.lambda_mouth = lambda_motion, lambda_mouth
+        self.lambda_energy = lambda_energy
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
         if kind in ("bp", "frame-bp"):
@@ -80,6 +97,9 @@ class GeneratorNet(nn.Module):
         if self.lambda_motion:
             losses["motion"] = motion_l1(pred.float(), poses)
             loss = loss + self.lambda_motion * losses["motion"]
+        if self.lambda_energy:
+            losses["energy"] = energy_l1(pred.float(), poses)
+            loss = loss + self.lambda_energy * losses["energy"]
         if self.lambda_mouth:
             losses["mouth"] = mouth_l1(pred.float(), poses)
             loss = loss + self.lambda_mouth * losses["mouth"]
