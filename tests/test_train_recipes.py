@@ -100,32 +100,11 @@ def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
     late = wave[None, 4:, None, None].expand(1, 64, 2, 121)  # a quarter period late
     still = torch.zeros_like(truth)
     # the same four periods: equal spread, speeds within an edge frame's difference
-    assert float(energy_l1(late, truth)) < 0.03 * float(energy_l1(still, truth))
+    assert float(energy_l1(late, truth)) < 0.01 * float(energy_l1(still, truth))
     assert float(motion_l1(late, truth)) > 0.1  # the velocity L1 punishes the timing
     speed = (truth[:, 1:] - truth[:, :-1]).abs().mean()
-    spread = truth.std(dim=1).mean()
-    # every point moves alike, so each of the 144 arm velocity covariances is the variance:
-    # the cross term misses all of it (1 in its unit) when still, 3/4 at half the amplitude
-    assert float(energy_l1(still, truth)) == pytest.approx(float(spread + speed + 1), rel=1e-5)
+    assert float(energy_l1(still, truth)) == pytest.approx(
+        float(truth.std(dim=1).mean() + speed), rel=1e-5)
+    # half the amplitude: half of each statistic is missing
     assert float(energy_l1(truth / 2, truth)) == pytest.approx(
-        float(spread / 2 + speed / 2 + 0.75), rel=1e-5)
-
-
-def test_energy_loss_asks_for_hands_as_independent_as_the_truth():
-    from gesturegen.train.recipes import ARMS_121, energy_l1
-
-    phase = 2 * math.pi * torch.arange(64, dtype=torch.float32) / 16
-    assert ARMS_121.start <= 3 < 6 < ARMS_121.stop  # the wrists
-
-    def wrists(right, left):
-        x = torch.zeros(1, 64, 2, 121)
-        x[:, :, 1, 3], x[:, :, 1, 6] = right, left  # each wrist's y
-        return x
-
-    truth = wrists(torch.sin(phase), torch.cos(phase))  # velocities uncorrelated
-    lockstep = wrists(torch.sin(phase), torch.sin(phase))  # both hands bob together
-    other = wrists(torch.sin(phase), -torch.cos(phase))  # as independent as the truth
-    # all three move each point alike (equal spread and speed): only the lockstep differs
-    assert float(energy_l1(truth, truth)) == 0.0
-    assert float(energy_l1(other, truth)) < 0.01
-    assert float(energy_l1(lockstep, truth)) > 0.05
+        float(energy_l1(still, truth)) / 2, rel=1e-5)

@@ -25,27 +25,19 @@ def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(vel_p, vel_g) + F.l1_loss(acc_p, acc_g)
 
 
-ARMS_121 = slice(1, 7)  # the 121-layout's right shoulder, elbow, wrist, then the left's
-
-
 def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
-    """L1 between each clip's motion statistics and the ground truth's, summed: per
-    coordinate the spread over time (std) and the mean speed (|frame difference|); and the
-    covariance of the arm points' velocities (which point moves with which), in units of
-    the ground truth's mean velocity variance.
+    """L1 between each clip's motion statistics and the ground truth's, per coordinate: the
+    spread over time (std) and the mean speed (|frame difference|), summed.
 
     Not in the paper: these are blind to timing, so unlike the velocity L1 (`motion_l1`,
     which a model that cannot time a stroke meets best by not moving) they only ask the clip
-    to move as much, over as wide a space and with its hands as independent as its ground
-    truth does: the part of the motion that an L1 on poses averages away on one-to-many
-    data (gesturegen's `--energy-loss`, off by default)."""
+    to move as much and over as wide a space as its ground truth does, the part of the
+    motion that an L1 on poses averages away on one-to-many data (gesturegen's
+    `--energy-loss`, off by default)."""
     spread = F.l1_loss(pred.std(dim=1), poses.std(dim=1))
-    vel_p, vel_g = pred[:, 1:] - pred[:, :-1], poses[:, 1:] - poses[:, :-1]
-    speed = F.l1_loss(vel_p.abs().mean(dim=1), vel_g.abs().mean(dim=1))
-    arms_p, arms_g = (v[..., ARMS_121].flatten(2) for v in (vel_p, vel_g))  # (B, F-1, 12)
-    cov_p, cov_g = (torch.einsum("bti,btj->bij", v, v) / v.shape[1] for v in (arms_p, arms_g))
-    unit = torch.diagonal(cov_g, dim1=1, dim2=2).mean().clamp_min(1e-8)
-    return spread + speed + F.l1_loss(cov_p, cov_g) / unit
+    speed = F.l1_loss((pred[:, 1:] - pred[:, :-1]).abs().mean(dim=1),
+                      (poses[:, 1:] - poses[:, :-1]).abs().mean(dim=1))
+    return spread + speed
 
 
 def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
