@@ -108,3 +108,14 @@ def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
     # half the amplitude: half of each statistic is missing
     assert float(energy_l1(truth / 2, truth)) == pytest.approx(
         float(energy_l1(still, truth)) / 2, rel=1e-5)
+
+
+def test_energy_loss_leaves_the_lips_to_the_speech():
+    from gesturegen import skeleton
+    from gesturegen.train.recipes import energy_l1
+
+    truth = torch.zeros(1, 64, 2, 121)
+    truth[:, ::2, 1, skeleton.MOUTH_121] = 1.0  # the lips open and shut in every other frame
+    assert float(energy_l1(torch.zeros_like(truth), truth)) == 0.0
+    truth[:, ::2, 1, skeleton.MOUTH_121.start - 1] = 1.0  # a point just outside the lips
+    assert float(energy_l1(torch.zeros_like(truth), truth)) > 0.0
