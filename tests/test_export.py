@@ -63,6 +63,9 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     assert cfg.scale_factor == 1.1 and cfg.training["steps"] == 20
     assert cfg.training["wall_time_s"] == 12.5 and cfg.metrics["val_l1"] == 0.42
     assert max(cfg.export["parity"]["max_abs_diff"]) <= 1e-4
+    # windows as long as the training clips (64 frames), overlapping by less than half
+    assert cfg.window.min_frames == 64 and cfg.window.seconds * cfg.fps == pytest.approx(64)
+    assert 0 < cfg.window.overlap < cfg.window.seconds / 2
     assert "| training: steps | 20 |" in (out / "README.md").read_text()
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)
