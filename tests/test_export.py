@@ -12,10 +12,11 @@ torch = pytest.importorskip("torch")
 
 from gesturegen import audio, sessions  # noqa: E402
 from gesturegen.cli import main  # noqa: E402
-from gesturegen.config import ModelConfig, bundle_hashes  # noqa: E402
+from gesturegen.config import ModelConfig, WindowConfig, bundle_hashes  # noqa: E402
 from gesturegen.runtime import load_model  # noqa: E402
 from gesturegen.train import build_generator, runs  # noqa: E402
 from gesturegen.train import quantize  # noqa: E402
+from gesturegen.train.export import TRAINED_WINDOW_SECONDS  # noqa: E402
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 DIM = 8
@@ -63,9 +64,7 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     assert cfg.scale_factor == 1.1 and cfg.training["steps"] == 20
     assert cfg.training["wall_time_s"] == 12.5 and cfg.metrics["val_l1"] == 0.42
     assert max(cfg.export["parity"]["max_abs_diff"]) <= 1e-4
-    # windows as long as the training clips (64 frames), overlapping by less than half
-    assert cfg.window.min_frames == 64 and cfg.window.seconds * cfg.fps == pytest.approx(64)
-    assert 0 < cfg.window.overlap < cfg.window.seconds / 2
+    assert cfg.window.seconds == TRAINED_WINDOW_SECONDS < WindowConfig().seconds
     assert "| training: steps | 20 |" in (out / "README.md").read_text()
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)

@@ -110,12 +110,12 @@ def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
         float(energy_l1(still, truth)) / 2, rel=1e-5)
 
 
-def test_energy_loss_leaves_the_face_to_the_speech():
+def test_energy_loss_leaves_the_lips_to_the_speech():
     from gesturegen import skeleton
     from gesturegen.train.recipes import energy_l1
 
     truth = torch.zeros(1, 64, 2, 121)
-    truth[:, ::2, 1, skeleton.FACE_121] = 1.0  # the jaw and lips open and shut
+    truth[:, ::2, 1, skeleton.MOUTH_121] = 1.0  # the lips open and shut in every other frame
     assert float(energy_l1(torch.zeros_like(truth), truth)) == 0.0
-    truth[:, ::2, 1, skeleton.HAND_LEFT_121.start] = 1.0  # the first point after the face
+    truth[:, ::2, 1, skeleton.MOUTH_121.start - 1] = 1.0  # a point just outside the lips
     assert float(energy_l1(torch.zeros_like(truth), truth)) > 0.0

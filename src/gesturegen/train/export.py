@@ -22,7 +22,6 @@ from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, FTD_ENCO
                                bundle_hashes, default_anchor)
 from gesturegen.card import model_card
 from gesturegen.files import replace_dir, temp_name
-from gesturegen.frontend import CLIP_FRAMES, FPS
 from gesturegen.sessions import cached_sha256, session_options, write_optimized
 from gesturegen.skeleton import to_global
 from gesturegen.train.flow_export import write_flow_graphs
@@ -294,18 +293,15 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
                     f"{training.get('num_train_clips')} clips, {training.get('steps')} steps"
                     + (f" after {training['init'].get('steps')} steps of run "
                        f"{training['init']['run']}" if "init" in training else ""),
-        window=training_window(config), training=training, metrics=metrics)
+        window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS), training=training, metrics=metrics)
 
 
-def training_window(config: dict) -> WindowConfig:
-    """Windows as long as the run's training clips: the audio encoder's instance norms then
-    see statistics like those they were trained on. Measured on real speech with 30 s windows
-    instead, models gesture less (wrist speed about 10 % lower, the mouth shuts less in
-    pauses); docs/results.md (j)."""
-    frames = int(config.get("clip_frames", CLIP_FRAMES))
-    seconds = frames / float(config.get("fps", FPS))
-    return WindowConfig(seconds=seconds, overlap=min(WindowConfig.overlap, 0.45 * seconds),
-                        min_frames=frames)
+# Windows for a trained model's bundle. Shorter ones move more on real speech (the audio
+# encoder's instance norms then see statistics nearer its 4.27-s training clips): wrist
+# speed 2.65 / 2.88 / 3.20 % SW per frame at 30 / 8 / 4.27 s on a 112-s recording. But
+# a window of mostly quiet audio normalised on its own opens the mouth in pauses (lips shut
+# in 59 % of silent frames at 4.27 s, 84 % at 12 s, 80 % at 30 s): docs/results.md (j).
+TRAINED_WINDOW_SECONDS = 12.0
 
 
 def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,

@@ -27,19 +27,17 @@ def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
 
 def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """L1 between each clip's motion statistics and the ground truth's, per coordinate of
-    the body and hand points: the spread over time (std) and the mean speed (|frame
+    every point but the lips: the spread over time (std) and the mean speed (|frame
     difference|), summed.
 
     Not in the paper: these are blind to timing, so unlike the velocity L1 (`motion_l1`,
     which a model that cannot time a stroke meets best by not moving) they only ask the clip
     to move as much and over as wide a space as its ground truth does, the part of the
     motion that an L1 on poses averages away on one-to-many data (gesturegen's
-    `--energy-loss`, off by default). The face is left out: the speech times the mouth and
-    the jaw that moves with it, so the L1 (and `--mouth-loss`) can, and a timing-blind term
-    only asks them to move in pauses (measured: with the face in, the lips shut in 60 % of
-    silent frames of real speech, not 80 %)."""
+    `--energy-loss`, off by default). The lips are left out: the speech times them, so the
+    L1 (and `--mouth-loss`) can, and a timing-blind term only asks them to move in pauses."""
     keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
-    keep[skeleton.FACE_121] = False
+    keep[skeleton.MOUTH_121] = False
     pred, poses = pred[..., keep], poses[..., keep]
     spread = F.l1_loss(pred.std(dim=1), poses.std(dim=1))
     speed = F.l1_loss((pred[:, 1:] - pred[:, :-1]).abs().mean(dim=1),
