@@ -13,7 +13,7 @@ from click.testing import CliRunner  # noqa: E402
 import gesturegen.cli  # noqa: E402
 from gesturegen.train import load_run  # noqa: E402
 from gesturegen.train.loop import train  # noqa: E402
-from gesturegen.train.runs import read_metrics  # noqa: E402
+from gesturegen.train.runs import read_config, read_metrics  # noqa: E402
 from gesturegen.train.setup import TrainOptions  # noqa: E402
 from test_train_fixtures import one_torch_thread, tiny_speaker  # noqa: E402,F401
 
@@ -138,6 +138,12 @@ def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path)
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
         if pa.dtype.is_floating_point and "running" not in name:  # BN stats move without lr
             assert torch.allclose(pa, pb, atol=1e-6), name
+    # a fine-tuning run resumes from its own weights and still says where it started
+    train(TrainOptions(resume=str(second), steps=2, quiet=True))
+    _, c, extras = load_run(second)
+    assert extras["step"] == 2 and read_config(second)["options"]["init"] == str(first)
+    with pytest.raises(ValueError, match="give one of them"):
+        train(TrainOptions(resume=str(second), init=str(first), steps=3, quiet=True))
     with pytest.raises(ValueError, match="--init"):  # another layout is refused, by name
         train(opts(tiny_speaker, tmp_path / "third", recipe="regression", init=str(first)))
     with pytest.raises(ValueError, match="--init"):

@@ -23,7 +23,11 @@ def check_new_run_dir(out) -> None:
 
 
 def options_for_resume(o: TrainOptions) -> TrainOptions:
-    """The stored run's options, with only the step/epoch budget and device open to change."""
+    """The stored run's options, with only the step/epoch budget and device open to change.
+    A run started with --init keeps it (where it came from); its own weights are resumed."""
+    if o.init:
+        raise ValueError("--init starts a new run from another run's weights; --resume "
+                         "continues a run: give one of them")
     config = runs.read_config(o.resume)
     runs.last_checkpoint(o.resume)
     stored = config["options"]
