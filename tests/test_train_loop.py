@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -140,7 +141,7 @@ def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path)
             assert torch.allclose(pa, pb, atol=1e-6), name
     # a fine-tuning run resumes from its own weights and still says where it started
     train(TrainOptions(resume=str(second), steps=2, quiet=True))
-    _, c, extras = load_run(second)
+    _, _, extras = load_run(second)
     assert extras["step"] == 2 and read_config(second)["options"]["init"] == str(first)
     with pytest.raises(ValueError, match="give one of them"):
         train(TrainOptions(resume=str(second), init=str(first), steps=3, quiet=True))
@@ -148,3 +149,6 @@ def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path)
         train(opts(tiny_speaker, tmp_path / "third", recipe="regression", init=str(first)))
     with pytest.raises(ValueError, match="--init"):
         train(opts(tiny_speaker, tmp_path / "x", recipe="sdt-bp", init=str(tmp_path / "none")))
+    shutil.rmtree(first / "checkpoints")  # a resume needs its own weights, not the start's
+    train(TrainOptions(resume=str(second), steps=3, quiet=True))
+    assert load_run(second)[2]["step"] == 3

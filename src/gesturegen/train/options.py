@@ -101,7 +101,8 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"--kl-weight must be 0 or more, got {o.kl_weight}")
     if o.kl_weight is not None and o.recipe != "vae":
         raise ValueError(f"--kl-weight goes with --recipe vae, not {o.recipe}")
-    if o.init and not os.path.isfile(os.path.join(o.init, CHECKPOINTS, LAST_CHECKPOINT)):
+    if o.init and not o.resume and not os.path.isfile(os.path.join(o.init, CHECKPOINTS,
+                                                                    LAST_CHECKPOINT)):
         raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"
                          f"{LAST_CHECKPOINT}); give a finished or interrupted run folder")
     if o.gan_on not in GAN_INPUTS:
