@@ -205,11 +205,11 @@ def fit(name: str, bank, iterations: int = ITERATIONS, log=print, start: dict | 
 def _generic(fitted: dict) -> dict:
     """The generic preset: the real speakers' mean parameters at a 256 px shoulder width."""
     names = [n for n in fitted if n != sp.GENERIC]
-    out = {}
+    out, defaults = {}, {**FIT_DEFAULTS, **sp.BASE}
     for key in ("rest", "lift", "rest_var", "spread", "neck_length", "face_scale", "hand_rest",
                 "tempo", "hand_var", "beat_gain", "torso_motion", "hand_scale", "shoulder_drop",
                 "hand_root", "head_pitch", "torso_turn", "zoom_var", "thumb_angle", "thumb_root"):
-        default = {**FIT_DEFAULTS, **sp.BASE}[key]
+        default = defaults[key]
         shape = np.shape(default) if key != "hand_scale" else (2,)
         out[key] = np.mean([np.broadcast_to(np.asarray(fitted[n].get(key, default),
                                                        np.float64), shape)

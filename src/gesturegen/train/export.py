@@ -35,6 +35,13 @@ from gesturegen.train.runs import load_run, read_config, read_metrics
 # is longer than 1, which instance norm over time (--norm IN) needs.
 MIN_GRAPH_FRAMES = 64
 
+# Windows for a trained model's bundle. Shorter ones move more on real speech (the audio
+# encoder's instance norms then see statistics nearer its 4.27-s training clips): wrist
+# speed 2.65 / 2.88 / 3.20 % SW per frame at 30 / 8 / 4.27 s on a 112-s recording. But
+# a window of mostly quiet audio normalised on its own opens the mouth in pauses (lips shut
+# in 59 % of silent frames at 4.27 s, 84 % at 12 s, 80 % at 30 s): docs/results.md (j).
+TRAINED_WINDOW_SECONDS = 12.0
+
 log = logging.getLogger("gesturegen.export")
 
 
@@ -294,14 +301,6 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
                     + (f" after {training['init'].get('steps')} steps of run "
                        f"{training['init']['run']}" if "init" in training else ""),
         window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS), training=training, metrics=metrics)
-
-
-# Windows for a trained model's bundle. Shorter ones move more on real speech (the audio
-# encoder's instance norms then see statistics nearer its 4.27-s training clips): wrist
-# speed 2.65 / 2.88 / 3.20 % SW per frame at 30 / 8 / 4.27 s on a 112-s recording. But
-# a window of mostly quiet audio normalised on its own opens the mouth in pauses (lips shut
-# in 59 % of silent frames at 4.27 s, 84 % at 12 s, 80 % at 30 s): docs/results.md (j).
-TRAINED_WINDOW_SECONDS = 12.0
 
 
 def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,

@@ -77,8 +77,10 @@ class GeneratorNet(nn.Module):
                  lambda_energy: float = 0.0):
         super().__init__()
         self.model = generator
-        self.lambda_motion, self.lambda_mouth = lambda_motion, lambda_mouth
-        self.lambda_energy = lambda_energy
+        # the optional terms beside the paper's L1: (loss name, weight, function), in order
+        self.extra_losses = [(name, weight, fn) for name, weight, fn in (
+            ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
+            ("mouth", lambda_mouth, mouth_l1)) if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
         if kind in ("bp", "frame-bp"):
@@ -96,18 +98,13 @@ class GeneratorNet(nn.Module):
 
     def losses(self, out, poses):
         pred, code = out
-        l1 = F.l1_loss(pred.float(), poses)
+        pred = pred.float()
+        l1 = F.l1_loss(pred, poses)
         losses = {"l1": l1}
         loss = LAMBDA_REG * l1
-        if self.lambda_motion:
-            losses["motion"] = motion_l1(pred.float(), poses)
-            loss = loss + self.lambda_motion * losses["motion"]
-        if self.lambda_energy:
-            losses["energy"] = energy_l1(pred.float(), poses)
-            loss = loss + self.lambda_energy * losses["energy"]
-        if self.lambda_mouth:
-            losses["mouth"] = mouth_l1(pred.float(), poses)
-            loss = loss + self.lambda_mouth * losses["mouth"]
+        for name, weight, fn in self.extra_losses:
+            losses[name] = fn(pred, poses)
+            loss = loss + weight * losses[name]
         if self.kind in ("bp", "frame-bp"):
             kl = template_kl(code.float())
             if kl is not None:
