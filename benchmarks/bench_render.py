@@ -1,5 +1,5 @@
 """MP4 rendering, side by side in one run: the sequential route against the pipelined one,
-and libx264 settings (speed against file size).
+and libx264 settings (speed against file size and Y PSNR against the drawn frames).
 
     python benchmarks/bench_render.py [--frames 300] [--repeat 5]
 
@@ -22,7 +22,10 @@ from bench_core import FPS, SIZE, moving_skeleton
 
 from gesturegen import encode, render
 
-PRESETS = [("ultrafast", 23), ("ultrafast", 28), ("superfast", 23), ("veryfast", 23)]
+# (preset, rate control); the first row is the comparison, the route's own setting is marked
+SETTINGS = [("ultrafast", "-crf 23"), ("ultrafast", "-qp 23"), ("ultrafast", "-qp 26"),
+            ("ultrafast", "-qp 28"), ("ultrafast", "-crf 28"), ("superfast", "-crf 23"),
+            ("veryfast", "-crf 23")]
 
 
 def sequential(kp, out, wav):
@@ -66,6 +69,28 @@ def median(fn, repeat, *args) -> float:
     return statistics.median(times)
 
 
+def drawn_luma(kp) -> np.ndarray:
+    """(F, h, w) Y planes of the frames the route draws, to compare the encoded ones with."""
+    back = render._Background(None, SIZE, FPS)
+    drawer = encode.Drawer(render._Painter(SIZE[1]), back, SIZE)
+    frame, out = drawer.new_frame(), []
+    for pose in kp:
+        drawer.draw(frame, pose)
+        out.append(encode.planes(frame[0], *SIZE)[0].copy())
+    return np.stack(out)
+
+
+def luma_psnr(mp4: str, reference: np.ndarray) -> float:
+    """Median over frames of the decoded video's Y PSNR (dB) against the drawn frames."""
+    w, h = SIZE
+    raw = subprocess.run([render.ffmpeg_exe(), "-v", "error", "-i", mp4, "-f", "rawvideo",
+                          "-pix_fmt", "yuv420p", "-"], check=True, capture_output=True).stdout
+    frames = np.frombuffer(raw, np.uint8).reshape(-1, w * h * 3 // 2)[:, :w * h]
+    n = min(len(frames), len(reference))
+    err = (frames[:n].astype(np.float64) - reference[:n].reshape(n, -1)) ** 2
+    return float(np.median(10 * np.log10(255 ** 2 / np.maximum(err.mean(axis=1), 1e-10))))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
@@ -87,19 +112,25 @@ def main(argv=None):
                         ("pipelined (box-wise yuv420p, writer thread)", t_pipe),
                         ("drawing thread alone, no encoder", t_draw)):
             print(f"| {name} | {a.frames / t:.0f} | {t_seq / t:.2f}x |")
-        print("\n| libx264 preset / crf | frames/s | size kB | vs current |\n|---|---|---|---|")
-        base = list(render.X264_ARGS)
+        print("\n| libx264 preset / rate | frames/s | size kB | Y PSNR dB | vs first |\n"
+              "|---|---|---|---|---|")
+        base = list(render.STILL_RATE)
+        reference = drawn_luma(kp)
         rows = []
         try:
-            for preset, crf in PRESETS:
-                render.X264_ARGS = ["-c:v", "libx264", "-preset", preset, "-crf", str(crf),
-                                    "-pix_fmt", "yuv420p"]
+            for preset, rate in SETTINGS:
+                render.X264_ARGS[render.X264_ARGS.index("-preset") + 1] = preset
+                render.STILL_RATE = rate.split()
                 t = median(pipelined, a.repeat, kp, out, wav)
-                rows.append((f"{preset} / {crf}", t, os.path.getsize(out) / 1024))
+                rows.append((f"{preset} / {rate}", t, os.path.getsize(out) / 1024,
+                             luma_psnr(out, reference), (preset, rate.split()) == (
+                                 "ultrafast", base)))
         finally:
-            render.X264_ARGS = base
-        for name, t, kb in rows:
-            print(f"| {name} | {a.frames / t:.0f} | {kb:.0f} | {rows[0][1] / t:.2f}x |")
+            render.X264_ARGS[render.X264_ARGS.index("-preset") + 1] = "ultrafast"
+            render.STILL_RATE = base
+        for name, t, kb, psnr, ours in rows:
+            print(f"| {name}{' (the route)' if ours else ''} | {a.frames / t:.0f} | {kb:.0f} | "
+                  f"{psnr:.1f} | {rows[0][1] / t:.2f}x |")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,21 @@ def test_json_round_trip_and_layout(tmp_path):
     assert _listing(tmp_path) == ["again.json", "speech.json"]
 
 
+def test_json_numbers_are_the_rounded_values_exactly(tmp_path):
+    """Each number in the file parses to the very float64 json.dumps of the rounded values
+    would give: negative, large (off-canvas) and tiny values, -0.0 written as 0."""
+    kp = np.zeros((3, 137, 3), np.float32)
+    rng = np.random.default_rng(3)
+    kp[..., :2] = rng.uniform(-2000, 2000, (3, 137, 2))
+    kp[0, :4, :2] = [[1e7 + 0.125, -4e6], [-0.004, 0.004], [0.005, 612.5], [-0.0, 1280]]
+    kp[..., 2] = rng.uniform(0, 1, (3, 137))
+    kp[1, :3, 2] = [0, 1, 0.0004]
+    write_keypoints(tmp_path / "a.json", kp, META)
+    frames = json.loads((tmp_path / "a.json").read_text())["frames"]
+    expect = json.loads(json.dumps(writers._rounded(kp).tolist()))
+    assert np.array(frames, dtype=np.float64).tolist() == expect
+
+
 def test_json_rounding_keeps_files_small(tmp_path):
     write_keypoints(tmp_path / "a.json", _kp(frames=15), META)
     text = (tmp_path / "a.json").read_text()
@@ -183,23 +198,24 @@ def test_atomic_path_failure_leaves_old_file_and_no_temp(tmp_path, exc):
 
 
 def test_failed_writer_leaves_no_file(tmp_path, monkeypatch):
-    """A writer that dies mid-way (here in json.dumps of a frame) leaves nothing behind."""
+    """A writer that dies mid-way (here formatting the third frame) leaves nothing behind."""
     calls = {"n": 0}
-    real = json.dumps
 
-    def flaky(obj, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
-        return real(obj, *a, **k)
+    class Flaky(str):
+        def __mod__(self, values):
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+            return str.__mod__(self, values)
 
     seen = []
     real_replace = os.replace
-    monkeypatch.setattr(writers.json, "dumps", flaky)
+    real_format = writers._frame_format
+    monkeypatch.setattr(writers, "_frame_format", lambda n: Flaky(real_format(n)))
     monkeypatch.setattr(writers.os, "replace", lambda a, b: seen.append(a) or real_replace(a, b))
     with pytest.raises(KeyboardInterrupt):
         write_keypoints(tmp_path / "a.json", _kp(), META)
-    assert calls["n"] == 4 and seen == []  # died after writing 2 frames, before the rename
+    assert calls["n"] == 3 and seen == []  # died after writing 2 frames, before the rename
     assert _listing(tmp_path) == []
 
 

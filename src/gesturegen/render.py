@@ -30,7 +30,12 @@ FACE_COLOR = (255, 255, 255)  # BGR, OpenPose draws the face white
 # BGR per finger (thumb .. pinky), the brightest of OpenPose's hand palette for each finger.
 FINGER_COLORS = [(0, 0, 255), (0, 255, 255), (150, 255, 0), (255, 150, 0), (255, 0, 255)]
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff"}
-X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "23", "-pix_fmt", "yuv420p"]
+X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p"]
+# Rate control by background (benchmarks/bench_render.py, 720p skeleton on a flat colour):
+# CRF 23 spends its bits on the flat frames (62 dB Y PSNR); a constant QP of 26 gives 52 dB,
+# half the file and a fifth more frames/s. A video background keeps CRF 23, which adapts.
+STILL_RATE = ["-qp", "26"]
+VIDEO_RATE = ["-crf", "23"]
 AUDIO_BLOCK = 1 << 20  # samples (65 s at 16 kHz) written to the soundtrack at a time
 AAC_ARGS = ["-c:a", "aac", "-b:a", "128k"]
 
@@ -192,7 +197,8 @@ def _write_soundtrack(wav: str, audio, num_samples: int) -> None:
             f.write(np.pad(block, (0, min(AUDIO_BLOCK, num_samples - start) - len(block))))
 
 
-def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
+def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None,
+                 still: bool = True) -> list[str]:
     w, h = size
     cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
            "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{w}x{h}",
@@ -200,7 +206,7 @@ def _encoder_cmd(tmp_out: str, size, fps: float, wav: str | None) -> list[str]:
     if wav:
         cmd += ["-i", wav]
     cmd += ["-map", "0:v:0"] + (["-map", "1:a:0"] if wav else [])
-    cmd += X264_ARGS + (AAC_ARGS if wav else [])
+    cmd += X264_ARGS + (STILL_RATE if still else VIDEO_RATE) + (AAC_ARGS if wav else [])
     return cmd + ["-fps_mode", "passthrough", "-movflags", "+faststart", "-f", "mp4",
                   os.path.abspath(tmp_out)]  # absolute: a path starting with '-' is no option
 
@@ -236,7 +242,7 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
 def _encode(kp, tmp_out, size, fps, wav, back, progress):
     """Draw the frames into yuv420p buffers while a thread pipes them to one ffmpeg process."""
     drawer = Drawer(_Painter(size[1]), back, size)
-    encode(_encoder_cmd(tmp_out, size, fps, wav), kp, drawer, progress, tmp_out)
+    encode(_encoder_cmd(tmp_out, size, fps, wav, drawer.still), kp, drawer, progress, tmp_out)
 
 
 def _crop_box(kp: np.ndarray, margin: float = 0.08):

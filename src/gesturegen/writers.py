@@ -90,13 +90,24 @@ def _write_json(path: Path, kp: np.ndarray, meta: dict | None) -> None:
     head = json.dumps(_meta_header(meta, len(kp)), default=_json_default)
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         fh.write(head[:-1] + ',\n "frames": [\n')
-        # One frame per line: small, and still readable and diffable. Frames become Python
-        # lists a chunk at a time, so an hour of keypoints never exists as one nested list.
+        # One frame per line: small, and still readable and diffable. Frames are rounded a
+        # chunk at a time, so an hour of keypoints never exists as one list of numbers.
+        frame_text = _frame_format(kp.shape[1])
         for start in range(0, len(kp), JSON_CHUNK_FRAMES):
-            chunk = _rounded(kp[start:start + JSON_CHUNK_FRAMES]).tolist()
+            chunk = _rounded(kp[start:start + JSON_CHUNK_FRAMES])
             for i, frame in enumerate(chunk, start):
-                fh.write(("," if i else "") + json.dumps(frame, separators=(",", ":")) + "\n")
+                fh.write(("," if i else "") + frame_text % tuple(frame.ravel().tolist()) + "\n")
         fh.write("]}\n")
+
+
+def _frame_format(num_points: int) -> str:
+    """printf text of one frame as a JSON list of [x, y, c] lists.
+
+    %.10g prints a value rounded to XY_DECIMALS or C_DECIMALS as its shortest decimal, the
+    number json.dumps writes ("612.5"; "1" where it writes "1.0") for |x| < 1e8 px, at
+    twice its speed (a tenth of a cold synth to JSON). The values are finite: written
+    keypoints pass check_keypoints."""
+    return "[" + ",".join(["[%.10g,%.10g,%.10g]"] * num_points) + "]"
 
 
 def _write_openpose(path: Path, kp: np.ndarray) -> None:
