@@ -42,6 +42,17 @@ def end_jerk(kp: np.ndarray) -> float:
     return float(v[-END_FRAMES:].max() / max(np.median(v), 1e-9))
 
 
+def end_rank(kp: np.ndarray) -> float:
+    """Share of the clip's END_FRAMES-frame windows whose largest wrist speed is below the
+    last window's: about 0.5 on average where the end moves like the rest of the clip, 1.0
+    where the end is the fastest part. (end_jerk alone cannot tell an edge artefact from a
+    stroke: in 600 clips of the default model's training data an 8-frame window's largest
+    speed is 2.6x the clip's median, and 79 % of the clips fail end_jerk <= 1.5.)"""
+    v = wrist_speed(kp)
+    peaks = np.array([v[i:i + END_FRAMES].max() for i in range(len(v) - END_FRAMES + 1)])
+    return float((peaks[:-1] < peaks[-1]).mean()) if len(peaks) > 1 else float("nan")
+
+
 def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12) -> dict:
     model = gesturegen.load_model(model_name)
     canvas = model.config.canvas
@@ -52,6 +63,7 @@ def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12
         m = realism.measures(takes[0], audio=wave)
         m["diversity"] = realism.diversity(takes)
         m["end_jerk"] = max(end_jerk(t) for t in takes)
+        m["end_rank"] = float(np.mean([end_rank(t) for t in takes]))
         report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,
                                      "measures": m})
         report["off_canvas"][f"{path} seeds"] = sum(off_canvas(t, canvas) for t in takes)
@@ -92,7 +104,9 @@ def main(argv=None) -> None:
     bad = {k: v for k, v in report["off_canvas"].items() if v}
     print(f"off-canvas points: {sum(report['off_canvas'].values())} ({bad or 'none'})")
     jerk = max(r["measures"]["end_jerk"] for r in report["recordings"])
-    print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median")
+    ranks = ", ".join(f"{r['measures']['end_rank']:.2f}" for r in report["recordings"])
+    print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median; "
+          f"faster than {ranks} of the clip's own {END_FRAMES}-frame windows (seeds averaged)")
     s = report["silence"]
     print(f"silence: wrist speed {s['wrist_speed']:.2f} % SW/frame, mouth closed in "
           f"{100 * s['mouth_closed']:.0f} % of frames")

@@ -72,6 +72,34 @@ def test_same_seed_same_bytes_whatever_the_jobs(tmp_path):
     assert a["clips/synth-000000.npz"] != c["clips/synth-000000.npz"]
 
 
+def test_quiet_clips_rest_with_lips_shut_and_leave_the_others_as_they_were(tmp_path):
+    from gesturegen.data.generate import ROOM_TONE_TOP_DB
+    from gesturegen.skeleton import LIP_LOWER_137, LIP_UPPER_137
+
+    make_synthetic(tmp_path / "plain", 20, seed=3, jobs=1)
+    make_synthetic(tmp_path / "q", 20, seed=3, jobs=1, quiet=0.5)
+    plain, q = _digest(tmp_path / "plain" / "synth"), _digest(tmp_path / "q" / "synth")
+    rows = read_rows(tmp_path / "q" / "synth")
+    quiet = [r for r in rows if r["language"] == "none"]
+    assert 4 <= len(quiet) <= 16  # a share of 0.5 of 20 clips
+    for r in rows:  # a speaking clip is the very same bytes as without quiet clips
+        assert (q[r["pose_fn"]] == plain[r["pose_fn"]]) == (r["language"] != "none")
+    speaking = load_split(tmp_path / "plain" / "synth", "train")["pose"]
+    for r in quiet:
+        with np.load(tmp_path / "q" / "synth" / r["pose_fn"]) as z:
+            pose, wave = z["pose"], z["audio"]
+        level = 10 * np.log10(np.mean(wave.astype(np.float64) ** 2) + 1e-30)
+        assert level < ROOM_TONE_TOP_DB  # too faint to be heard as speech
+        lips = np.abs(pose[:, 1, LIP_LOWER_137] - pose[:, 1, LIP_UPPER_137])
+        gap_speaking = np.abs(speaking[:, :, 1, LIP_LOWER_137] - speaking[:, :, 1, LIP_UPPER_137])
+        assert lips.max() < 0.25 * gap_speaking.max()  # shut
+        wrist = np.linalg.norm(np.diff(pose[:, :2, [4, 7]], axis=0), axis=1).mean()
+        wrist_speaking = np.linalg.norm(np.diff(speaking[:, :, :2, [4, 7]], axis=1), axis=2).mean()
+        assert wrist < 0.5 * wrist_speaking  # at rest
+    with pytest.raises(ValueError, match="quiet"):
+        make_synthetic(tmp_path / "bad", 2, quiet=1.5)
+
+
 def _clip(k=0, style=None, wave=None):
     rng = np.random.default_rng(k)
     style = sample_style(rng) if style is None else style

@@ -110,6 +110,45 @@ def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
         float(energy_l1(still, truth)) / 2, rel=1e-5)
 
 
+def _two_wrists(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """(1, F, 2, 121) poses whose wrists follow `left` and `right` (F,) in x and y."""
+    from gesturegen import skeleton
+
+    poses = torch.zeros(1, len(left), 2, 121)
+    poses[0, :, :, skeleton.HAND_ROOT_LEFT] = left[:, None]
+    poses[0, :, :, skeleton.HAND_ROOT_RIGHT] = right[:, None]
+    return poses
+
+
+def test_coupling_loss_asks_for_independent_hands_at_any_amount_of_motion():
+    from gesturegen.train.recipes import COUPLING_LAG, coupling_l1
+
+    t = torch.arange(65, dtype=torch.float32)
+    a, b = torch.sin(2 * math.pi * t / 16), torch.sin(2 * math.pi * t / 11 + 1.0)
+    truth = _two_wrists(a, b)
+    lag = COUPLING_LAG
+    va, vb = a[lag:] - a[:-lag], b[lag:] - b[:-lag]
+    r_true = float(torch.corrcoef(torch.stack([va, vb]))[0, 1])
+    together = _two_wrists(a, a)  # both hands rise and fall as one: r = 1
+    # (within CORR_EPS: r of these displacements reads 0.999 for 1)
+    assert float(coupling_l1(together, truth)) == pytest.approx(1 - r_true, abs=3e-3)
+    assert float(coupling_l1(truth, truth)) == pytest.approx(0.0, abs=1e-6)
+    # blind to scale: a hand three times as busy, or a shifted one, costs the same
+    assert float(coupling_l1(_two_wrists(3 * a, a + 5), truth)) == pytest.approx(
+        float(coupling_l1(together, truth)), abs=3e-3)
+    # a still hand has r 0, and the loss stays finite
+    still = _two_wrists(a, torch.zeros_like(a))
+    assert float(coupling_l1(still, truth)) == pytest.approx(abs(r_true), abs=1e-3)
+    # independent jitter barely decouples the hands over COUPLING_LAG frames
+    jitter = 0.2 * torch.randn(len(t), generator=torch.Generator().manual_seed(0))
+    assert float(coupling_l1(_two_wrists(a, a + jitter), truth)) > 0.9 * float(
+        coupling_l1(together, truth))
+    # the gradient of coupled hands points at decoupling them
+    pred = together.clone().requires_grad_(True)
+    coupling_l1(pred, _two_wrists(a, -a)).backward()  # truth: the hands in opposition
+    assert torch.isfinite(pred.grad).all() and float(pred.grad.abs().sum()) > 0
+
+
 def test_energy_loss_leaves_the_lips_to_the_speech():
     from gesturegen import skeleton
     from gesturegen.train.recipes import energy_l1

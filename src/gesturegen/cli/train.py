@@ -64,6 +64,9 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
               help="Weight of an L1 on each clip's motion spread and mean speed, blind to "
                    "timing (asks for the ground truth's amount of motion; 0 = the paper's "
                    "loss).")
+@click.option("--coupling-loss", type=float, default=0.0, show_default=True,
+              help="Weight of an L1 on each clip's left/right wrist velocity correlation "
+                   "(hands as independent as the ground truth's; 0 = the paper's loss).")
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")
@@ -74,7 +77,7 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
-          energy_loss, kl_weight, init):
+          energy_loss, coupling_loss, kl_weight, init):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -94,7 +97,8 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         motion_gan=motion_gan, gan_on=gan_on, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
-        mouth_loss=mouth_loss, energy_loss=energy_loss, kl_weight=kl_weight, init=init,
+        mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
+        kl_weight=kl_weight, init=init,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

@@ -26,6 +26,17 @@ def _spectral_noise(n: int, rng: np.random.Generator, exponent: float) -> np.nda
     return np.fft.irfft(spec / f ** (exponent / 2), n)
 
 
+def room_tone(n: int, rng: np.random.Generator, top_db: float) -> tuple[np.ndarray, str]:
+    """A recording with nobody speaking: white to brown noise at 25 to 3 dB under `top_db`
+    dBFS, or (one time in ten) digital silence; and what it is."""
+    if rng.random() < 0.1:
+        return np.zeros(n, np.float32), "digital silence"
+    exponent, level = rng.uniform(0.0, 2.0), rng.uniform(top_db - 25.0, top_db - 3.0)
+    noise = _spectral_noise(n, rng, exponent)
+    noise *= 10 ** (level / 20) / max(float(np.sqrt(np.mean(noise ** 2))), 1e-12)
+    return noise.astype(np.float32), f"room tone 1/f^{exponent:.2f} at {level:.0f} dBFS"
+
+
 def _bursts(n: int, rng: np.random.Generator) -> np.ndarray:
     """Babble-like noise without other speech to sum: speech-band (200-3500 Hz) noise in
     bursts of 0.1-0.4 s at a syllable-like rate, from 3 overlapping pseudo-talkers."""

@@ -11,14 +11,15 @@ import numpy as np
 
 from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, load_audio
 from gesturegen.data import sdt
-from gesturegen.data.augment import augment, describe
+from gesturegen.data.augment import augment, describe, room_tone
 from gesturegen.data.espeak import LANGUAGES, available, espeak_stream
 from gesturegen.data.tts import choices, speech_stream
-from gesturegen.data.features import analyse
+from gesturegen.data.features import QUIET_REF_DB, SILENCE_DB, analyse
 from gesturegen.data.report import stats_with_report
 from gesturegen.data.stats import write_stats
 from gesturegen.data.babble import babble
 from gesturegen.data.speakers import GENERIC, get_preset
+from gesturegen.data.gestures import PHRASE_LOUDNESS
 from gesturegen.data.synthetic import STYLE_COLUMNS, sample_style, simulate_clip
 from gesturegen.files import atomic_path
 
@@ -27,6 +28,9 @@ SPLIT_OF_DIGIT = ["train"] * 8 + ["dev", "test"]  # clip k goes to SPLIT_OF_DIGI
 STYLES_NAME = "styles.csv"
 INFO_NAME = "dataset.json"
 MIN_SPEECH = 0.3  # a clip cut from a user's file needs speech in this share of its frames
+# dBFS: a quiet clip's room tone stays under the level at which the synthetic speaker would
+# hear a phrase in it (loudness PHRASE_LOUDNESS above the floor of a quiet clip's reference)
+ROOM_TONE_TOP_DB = QUIET_REF_DB - SILENCE_DB * (1.0 - PHRASE_LOUDNESS)
 
 
 def _clip_seeds(seed: int, k: int):
@@ -43,6 +47,15 @@ def _speech_waves(job: dict, n: int) -> tuple[list[np.ndarray], dict]:
         stream, info = speech_stream(n * CLIP_SAMPLES, rng, job["languages"])
         info = {**info, "voice": f"{info['engine']}:{info['voice']}"}
     return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)], info
+
+
+def _quiet_clip(job: dict, k: int) -> tuple[np.ndarray, str] | None:
+    """Room tone for clip k if it is one of the quiet clips (a share job["quiet"]), else None.
+    Its own random stream: the other clips are the same bytes with or without quiet ones."""
+    rng = np.random.default_rng(np.random.SeedSequence([job["seed"], k, 3]))
+    if not rng.random() < job.get("quiet", 0.0):
+        return None
+    return room_tone(CLIP_SAMPLES, rng, ROOM_TONE_TOP_DB)
 
 
 def _heard(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
@@ -70,18 +83,23 @@ def _make_task(job: dict) -> list[dict]:
             voice = {"language": "folder", "voice": job["sources"][i]}
         r_style, r_audio, r_motion = _clip_seeds(seed, k)
         style = sample_style(r_style)
-        if wave is None:
+        quiet, spoke = _quiet_clip(job, k), voice
+        if quiet is not None:  # nobody speaks: the speaker rests, lips shut, as recorded
+            wave, what = quiet
+            spoke = {"language": "none", "voice": what}
+        elif wave is None:
             wave = babble(CLIP_SAMPLES, r_audio)
         pose = simulate_clip(wave, style, r_motion, preset=job["like"])["pose"]
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
-        heard, augmented = _heard(job, k, wave)  # the motion follows the clean speech
+        # the motion follows the clean speech; room tone is heard as it is
+        heard, augmented = _heard(job, k, wave) if quiet is None else (wave, "")
         sdt.write_clip(out / pose_fn, pose, heard)
         rows.append({
             "dataset": SPLIT_OF_DIGIT[k % 10], "start": 0, "end": CLIP_FRAMES,
             "interval_id": name, "pose_fn": pose_fn, "audio_fn": pose_fn, "video_fn": "",
-            "speaker": job["speaker"], "index": k, "language": voice["language"],
-            "voice": voice["voice"], **({"augment": augmented} if job.get("augment") else {}),
+            "speaker": job["speaker"], "index": k, "language": spoke["language"],
+            "voice": spoke["voice"], **({"augment": augmented} if job.get("augment") else {}),
             **{c: f"{style[c]:.6g}" for c in STYLE_COLUMNS},
         })
     return rows
@@ -119,7 +137,7 @@ def check_target(speaker_dir: Path, overwrite: bool) -> None:
 def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                    audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
                    overwrite: bool = False, progress: bool = False,
-                   augment: bool = False, like: str = GENERIC) -> dict:
+                   augment: bool = False, like: str = GENERIC, quiet: float = 0.0) -> dict:
     """Generate `clips` synthetic clips into `<out_dir>/<speaker>/`; returns a summary dict.
 
     audio: 'babble' (numpy formant speech), 'espeak' (espeak-ng, `languages` of 'en'/'cmn'),
@@ -127,11 +145,15 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
     the user's speech files cut into clips. augment: the clips are heard as if recorded
     (data/augment.py: reverb, noise, telephone, gain) while the motion follows the clean
     audio. like: the speaker preset (data/speakers.py) whose posture and motion statistics the
-    speaker is fitted to. Clip k depends only on (seed, k) (and, for espeak and tts, on its task of
+    speaker is fitted to. quiet: the share of clips that hold room tone, nobody speaking (the
+    speaker rests with its lips shut), so a model learns what silence looks like. Clip k
+    depends only on (seed, k) (and, for espeak and tts, on its task of
     CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
     """
     if clips < 1:
         raise ValueError(f"--clips must be at least 1, got {clips}")
+    if not 0.0 <= quiet <= 1.0:
+        raise ValueError(f"--quiet-clips must be a share from 0 to 1, got {quiet}")
     get_preset(like)  # an unknown name fails here, before any work
     if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
         raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
@@ -158,14 +180,14 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
         tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
                       "speaker_dir": str(speaker_dir), "languages": languages,
-                      "augment": augment, "like": like,
+                      "augment": augment, "like": like, "quiet": quiet,
                       "audio": "folder" if waves is not None else audio,
                       "waves": [waves[k] for k in ks] if waves is not None else None,
                       "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
     info = {"generator": "gesturegen synthetic speaker", "seed": seed, "clips": clips,
             "audio": audio if waves is None else "folder", "languages": list(languages),
-            "augment": augment, "like": like}
+            "augment": augment, "like": like, "quiet_clips": quiet}
     return finish_dataset(speaker_dir, rows, info)
 
 

@@ -94,7 +94,8 @@ def _build(o: TrainOptions, train_set):
     net_kind = {"regression": "none", "s2g": "none", "sdt-bp": "bp", "frame-bp": "frame-bp",
                 "sdt-vae": "vae"}[o.recipe]
     net = GeneratorNet(gen, len(train_set), net_kind, fixed, lambda_motion=o.motion_loss,
-                       lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss)
+                       lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss,
+                       lambda_coupling=o.coupling_loss)
     return net, gen, vae, vae_cfg
 
 

@@ -12,6 +12,11 @@ from gesturegen.train.models import CLIP_FRAMES
 LAMBDA_REG = 1.0  # weight of the L1 regression loss (reference LAMBDA_REG)
 LAMBDA_TEMPLATE_KL = 0.1  # weight of KL(batch templates || N(0, 1)) (reference LAMBDA_CLIP_KL)
 LAMBDA_VAE_KL = 0.1  # weight of the VAE's KL term (reference POSE2POSE.LAMBDA_KL)
+CORR_EPS = 1e-4  # added to a product of displacement stds (normalized units, ~0.1 a frame)
+# frames over which --coupling-loss compares the hands' displacements (0.27 s, a stroke's
+# scale): on frame-to-frame velocities a model decoupled its hands by adding independent
+# jitter (r 0.27 frame to frame, 0.54 over 8 frames; accel / speed 1.13 against 0.76)
+COUPLING_LAG = 4
 
 
 def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
@@ -45,6 +50,31 @@ def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return spread + speed
 
 
+def _motion_corr(v: torch.Tensor, a: int, b: int) -> torch.Tensor:
+    """Pearson r over time of points a and b's displacements (B, T, 2, P), per clip and axis
+    (B, 2); a still point's r is 0 (CORR_EPS keeps the ratio finite)."""
+    x, y = v[..., a], v[..., b]
+    x, y = x - x.mean(dim=1, keepdim=True), y - y.mean(dim=1, keepdim=True)
+    return (x * y).mean(dim=1) / (x.std(dim=1, unbiased=False) * y.std(dim=1, unbiased=False)
+                                  + CORR_EPS)
+
+
+def coupling_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 between each clip's correlation of the left and right wrists' displacements over
+    COUPLING_LAG frames (x and y) and the ground truth's (poses (B, F, 2, 121)).
+
+    Not in the paper: which hand a phrase's gesture uses cannot be heard, so an L1 model
+    moves both a little with every stroke, and --energy-loss (which asks each hand for its
+    share of motion) makes that visible: the hands rise and fall together (r 0.7 on real
+    speech, the data's 0.3). A correlation is blind to timing and to scale, so this asks
+    the hands to move as independently as the truth's without asking for less motion, as a
+    covariance term did (gesturegen's `--coupling-loss`, off by default)."""
+    wrists = (skeleton.HAND_ROOT_LEFT, skeleton.HAND_ROOT_RIGHT)
+    lag = COUPLING_LAG
+    d_pred, d_true = pred[:, lag:] - pred[:, :-lag], poses[:, lag:] - poses[:, :-lag]
+    return F.l1_loss(_motion_corr(d_pred, *wrists), _motion_corr(d_true, *wrists))
+
+
 def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """L1 of the 20 lip points alone (poses (B, F, 2, 121)).
 
@@ -74,13 +104,14 @@ class GeneratorNet(nn.Module):
 
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
-                 lambda_energy: float = 0.0):
+                 lambda_energy: float = 0.0, lambda_coupling: float = 0.0):
         super().__init__()
         self.model = generator
         # the optional terms beside the paper's L1: (loss name, weight, function), in order
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
-            ("mouth", lambda_mouth, mouth_l1)) if weight]
+            ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1))
+            if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
         if kind in ("bp", "frame-bp"):
