@@ -34,6 +34,19 @@ def test_synth_stats_show(small, tmp_path):
     assert info["num_video_frames"] == 64 and info["audio_codec"] is not None
 
 
+def test_synth_quiet_clips_share_is_not_the_quiet_flag(tmp_path):
+    """--quiet-clips takes its share with -q given on the subcommand as well (the names of
+    the two options once collided, and -q made every clip a quiet one)."""
+    from gesturegen.data.sdt import read_rows
+
+    result = CliRunner().invoke(gesturegen.cli.main, [
+        "dataset", "synth", "-o", str(tmp_path), "--clips", "10", "--seed", "3", "-j", "1",
+        "--quiet-clips", "0.3", "-q"])
+    assert result.exit_code == 0, result.output
+    quiet = sum(r["language"] == "none" for r in read_rows(tmp_path / "synth"))
+    assert 1 <= quiet <= 6
+
+
 def _one_error_line(result):
     assert result.exit_code == 1, result.output
     lines = [ln for ln in result.output.splitlines() if ln.strip()]

@@ -93,18 +93,20 @@ def test_mouth_loss_sees_only_the_lips_and_adds_its_weight():
 
 
 def test_energy_loss_is_blind_to_timing_and_asks_for_the_motion():
-    from gesturegen.train.recipes import energy_l1, motion_l1
+    from gesturegen.train.recipes import _smooth_time, energy_l1, motion_l1
 
-    wave = torch.sin(2 * math.pi * torch.arange(68, dtype=torch.float32) / 16)
+    # period 20: the 60 frames the smoothing keeps hold three whole periods
+    wave = torch.sin(2 * math.pi * torch.arange(69, dtype=torch.float32) / 20)
     truth = wave[None, :64, None, None].expand(1, 64, 2, 121)
-    late = wave[None, 4:, None, None].expand(1, 64, 2, 121)  # a quarter period late
+    late = wave[None, 5:, None, None].expand(1, 64, 2, 121)  # a quarter period late
     still = torch.zeros_like(truth)
-    # the same four periods: equal spread, speeds within an edge frame's difference
+    # the same three periods: equal spread, speeds within an edge frame's difference
     assert float(energy_l1(late, truth)) < 0.01 * float(energy_l1(still, truth))
     assert float(motion_l1(late, truth)) > 0.1  # the velocity L1 punishes the timing
-    speed = (truth[:, 1:] - truth[:, :-1]).abs().mean()
+    smooth = _smooth_time(truth)  # the statistics are of smoothed trajectories
+    speed = (smooth[:, 1:] - smooth[:, :-1]).abs().mean()
     assert float(energy_l1(still, truth)) == pytest.approx(
-        float(truth.std(dim=1).mean() + speed), rel=1e-5)
+        float(smooth.std(dim=1).mean() + speed), rel=1e-5)
     # half the amplitude: half of each statistic is missing
     assert float(energy_l1(truth / 2, truth)) == pytest.approx(
         float(energy_l1(still, truth)) / 2, rel=1e-5)
@@ -154,7 +156,23 @@ def test_energy_loss_leaves_the_lips_to_the_speech():
     from gesturegen.train.recipes import energy_l1
 
     truth = torch.zeros(1, 64, 2, 121)
-    truth[:, ::2, 1, skeleton.MOUTH_121] = 1.0  # the lips open and shut in every other frame
+    syllables = (torch.arange(64) % 8 < 4).float()[:, None]  # open 4 frames, shut 4
+    truth[0, :, 1, skeleton.MOUTH_121] = syllables
     assert float(energy_l1(torch.zeros_like(truth), truth)) == 0.0
-    truth[:, ::2, 1, skeleton.MOUTH_121.start - 1] = 1.0  # a point just outside the lips
+    truth[0, :, 1, skeleton.MOUTH_121.start - 1] = syllables[:, 0]  # a point beside the lips
     assert float(energy_l1(torch.zeros_like(truth), truth)) > 0.0
+
+
+def test_energy_loss_does_not_ask_for_frame_to_frame_jitter():
+    """A detector's jitter in the ground truth is not motion a model should copy: the slow
+    motion alone meets the loss nearly as well as the truth itself, far better than no
+    motion, and the same jitter added to the prediction does not lower the loss."""
+    from gesturegen.train.recipes import energy_l1
+
+    t = torch.arange(64, dtype=torch.float32)
+    slow = torch.sin(2 * math.pi * t / 20)[None, :, None, None].expand(1, 64, 2, 121)
+    rng = torch.Generator().manual_seed(0)
+    truth = slow + 0.15 * torch.randn(1, 64, 2, 121, generator=rng)
+    copied_jitter = slow + 0.15 * torch.randn(1, 64, 2, 121, generator=rng)
+    assert float(energy_l1(slow, truth)) < 0.1 * float(energy_l1(torch.zeros_like(truth), truth))
+    assert float(energy_l1(copied_jitter, truth)) > 0.5 * float(energy_l1(slow, truth))

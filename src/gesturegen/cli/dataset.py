@@ -45,7 +45,7 @@ def dataset():
               help="Speaker preset: posture, proportions and motion fitted to a real speaker "
                    "of the paper's statistics (oliver, conan, jon, ...; see `gesturegen dataset "
                    "presets`), or synth, the mean of them.")
-@click.option("--quiet-clips", "quiet", type=click.FloatRange(0, 1), default=0.0,
+@click.option("--quiet-clips", "quiet_share", type=click.FloatRange(0, 1), default=0.0,
               show_default=True,
               help="Share of clips that hold only room tone (too faint to be speech) or "
                    "digital silence; the speaker rests in them with its lips shut, which "
@@ -53,7 +53,7 @@ def dataset():
 @verbosity
 @click.pass_context
 def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment, like,
-          quiet):
+          quiet_share):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
     # lazily, as every command: --help stays fast
     from gesturegen.data.generate import make_synthetic
@@ -63,7 +63,7 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite,
     summary = make_synthetic(out_dir, clips, seed=seed, speaker=speaker, audio=audio,
                              languages=langs, jobs=jobs, overwrite=overwrite,
                              progress=not _quiet(ctx), augment=augment, like=like,
-                             quiet=quiet)
+                             quiet=quiet_share)
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     short = (f"; the audio folder holds speech for only {summary['clips']} of the "
              f"{clips} clips asked for" if summary["clips"] < clips else "")

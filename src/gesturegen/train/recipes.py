@@ -17,6 +17,11 @@ CORR_EPS = 1e-4  # added to a product of displacement stds (normalized units, ~0
 # scale): on frame-to-frame velocities a model decoupled its hands by adding independent
 # jitter (r 0.27 frame to frame, 0.54 over 8 frames; accel / speed 1.13 against 0.76)
 COUPLING_LAG = 4
+# --energy-loss measures trajectories smoothed by this binomial kernel over time (zero at 7.5
+# Hz, a quarter at 3.75 Hz, three quarters at 1.9 Hz): a detector's frame-to-frame jitter in
+# the ground truth (10 % of its wrist velocity power above 5 Hz) cannot be predicted, and
+# asking a model for that much speed made it oscillate (40 % above 5 Hz with the coupling term)
+ENERGY_SMOOTHING = (1.0, 4.0, 6.0, 4.0, 1.0)
 
 
 def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
@@ -33,7 +38,7 @@ def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
 def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """L1 between each clip's motion statistics and the ground truth's, per coordinate of
     every point but the lips: the spread over time (std) and the mean speed (|frame
-    difference|), summed.
+    difference|), summed, of trajectories smoothed over time (ENERGY_SMOOTHING).
 
     Not in the paper: these are blind to timing, so unlike the velocity L1 (`motion_l1`,
     which a model that cannot time a stroke meets best by not moving) they only ask the clip
@@ -43,11 +48,21 @@ def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     L1 (and `--mouth-loss`) can, and a timing-blind term only asks them to move in pauses."""
     keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
     keep[skeleton.MOUTH_121] = False
-    pred, poses = pred[..., keep], poses[..., keep]
+    pred, poses = _smooth_time(pred[..., keep]), _smooth_time(poses[..., keep])
     spread = F.l1_loss(pred.std(dim=1), poses.std(dim=1))
     speed = F.l1_loss((pred[:, 1:] - pred[:, :-1]).abs().mean(dim=1),
                       (poses[:, 1:] - poses[:, :-1]).abs().mean(dim=1))
     return spread + speed
+
+
+def _smooth_time(x: torch.Tensor) -> torch.Tensor:
+    """(B, F, C, P) -> (B, F - 4, C, P): each trajectory filtered by ENERGY_SMOOTHING (valid
+    part only, so no edge is padded)."""
+    b, f, c, p = x.shape
+    k = torch.tensor(ENERGY_SMOOTHING, dtype=x.dtype, device=x.device)
+    flat = x.permute(0, 2, 3, 1).reshape(b * c * p, 1, f)
+    out = F.conv1d(flat, (k / k.sum()).view(1, 1, -1))
+    return out.reshape(b, c, p, -1).permute(0, 3, 1, 2)
 
 
 def _motion_corr(v: torch.Tensor, a: int, b: int) -> torch.Tensor:
