@@ -1,12 +1,16 @@
 """Does a model gesture like a person? The default-model goals, measured on real speech.
 
     python docs/realism_check.py --model default speech1.wav [speech2.flac ...] [--json out]
+        [--speaker xing]
 
 For each recording: the realism measures of seed 0's take (gesturegen.realism) and the seed
 diversity over --seeds takes; then, over all of them, the goals of realism.GOALS met or not,
 and the canvas and clip-end checks: no produced point off the canvas for 12 evenly spaced
 learned templates or any seed, the last frames' wrist speed against the clip's median, and a
-still body with a shut mouth on silence.
+still body with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
+speaker the model was trained on (gesturegen.data.synthetic), driven by the same recordings with
+--seeds hidden styles, its diversity taken with the neck of every take put where the first
+take's is (the model works neck-relative, so framing is no diversity it can make).
 """
 
 from __future__ import annotations
@@ -42,6 +46,12 @@ def end_jerk(kp: np.ndarray) -> float:
     return float(v[-END_FRAMES:].max() / max(np.median(v), 1e-9))
 
 
+def end_speed(kp: np.ndarray) -> float:
+    """Mean wrist speed of the last END_FRAMES frames over the clip's median speed."""
+    v = wrist_speed(kp)
+    return float(v[-END_FRAMES:].mean() / max(np.median(v), 1e-9))
+
+
 def end_rank(kp: np.ndarray) -> float:
     """Share of the clip's END_FRAMES-frame windows whose largest wrist speed is below the
     last window's: about 0.5 on average where the end moves like the rest of the clip, 1.0
@@ -63,6 +73,7 @@ def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12
         m = realism.measures(takes[0], audio=wave)
         m["diversity"] = realism.diversity(takes)
         m["end_jerk"] = max(end_jerk(t) for t in takes)
+        m["end_speed"] = max(end_speed(t) for t in takes)
         m["end_rank"] = float(np.mean([end_rank(t) for t in takes]))
         report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,
                                      "measures": m})
@@ -87,15 +98,42 @@ def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12
     return report
 
 
+def speaker_row(preset: str, path: str, seeds: int = 4) -> dict:
+    """The realism measures of the synthetic speaker itself on a recording (see the top)."""
+    from gesturegen.data.synthetic import sample_style, simulate_clip
+
+    wave = load_audio(path)
+    n = len(wave) * 15 // SAMPLE_RATE
+    takes = []
+    for s in range(seeds):
+        rng = np.random.default_rng(s)
+        pose = simulate_clip(wave, sample_style(rng), rng, n_frames=n, preset=preset)["pose"]
+        takes.append(np.ascontiguousarray(pose.transpose(0, 2, 1)))
+    m = realism.summarize([realism.measures(t, audio=wave) for t in takes])
+    aligned = []
+    for t in takes:
+        a = t.copy()
+        a[..., :2] += takes[0][:, 1:2, :2] - t[:, 1:2, :2]
+        a[t[..., 2] <= 0] = 0
+        aligned.append(a)
+    m["diversity"] = realism.diversity(aligned)
+    return m
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("audio", nargs="+")
     ap.add_argument("--model", default="default")
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--speaker", default=None, help="a speaker preset (xing): its own row")
     args = ap.parse_args(argv)
     report = check(args.model, args.audio, args.seeds)
     rows = {r["file"].rsplit("/", 1)[-1][:18]: r["measures"] for r in report["recordings"]}
+    if args.speaker:
+        report["speaker"] = realism.summarize([speaker_row(args.speaker, p, args.seeds)
+                                               for p in args.audio])
+        rows[f"speaker {args.speaker}"] = report["speaker"]
     rows["Oliver"] = realism.OLIVER
     print(realism.format_table(rows))
     print("\ngoals (recordings averaged; beat_z over recordings of a minute or more):")
@@ -104,9 +142,11 @@ def main(argv=None) -> None:
     bad = {k: v for k, v in report["off_canvas"].items() if v}
     print(f"off-canvas points: {sum(report['off_canvas'].values())} ({bad or 'none'})")
     jerk = max(r["measures"]["end_jerk"] for r in report["recordings"])
+    mean = max(r["measures"]["end_speed"] for r in report["recordings"])
     ranks = ", ".join(f"{r['measures']['end_rank']:.2f}" for r in report["recordings"])
-    print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median; "
-          f"faster than {ranks} of the clip's own {END_FRAMES}-frame windows (seeds averaged)")
+    print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median at "
+          f"their fastest, {mean:.2f}x on average; faster than {ranks} of the clip's own "
+          f"{END_FRAMES}-frame windows (seeds averaged)")
     s = report["silence"]
     print(f"silence: wrist speed {s['wrist_speed']:.2f} % SW/frame, mouth closed in "
           f"{100 * s['mouth_closed']:.0f} % of frames")

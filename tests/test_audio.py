@@ -151,3 +151,26 @@ def test_validate_wave():
                       (np.zeros((2, 2000)), "mono"), (np.array(["a"] * 2000), "numbers")]:
         with pytest.raises(ValueError, match=what):
             audio.validate_wave(bad, "clip.wav")
+
+
+def test_digital_silence_gets_16_bit_dither_and_nothing_else_does():
+    from gesturegen.frontend import DITHER_LSB, DITHER_MIN_RUN, dither_digital_silence
+
+    rng = np.random.default_rng(1)
+    wave = rng.uniform(-0.5, 0.5, 4000).astype(np.float32)
+    wave[100:100 + DITHER_MIN_RUN] = 0  # digital silence, just long enough
+    wave[1000:1000 + DITHER_MIN_RUN - 1] = 0  # one zero short of it: kept
+    wave[2000:4000] = 0  # to the very end
+    wave[0] = 0  # a lone zero at the start: speech
+    out = dither_digital_silence(wave)
+    changed = out != wave
+    assert changed[100:100 + DITHER_MIN_RUN].all() and changed[2000:].all()
+    assert changed.sum() == DITHER_MIN_RUN + 2000  # speech and the short run are untouched
+    assert 0 < np.abs(out[changed]).max() <= DITHER_LSB
+    assert abs(np.abs(out[2000:]).mean() / DITHER_LSB - 1 / 3) < 0.03  # triangular: E|x| = 1/3
+    np.testing.assert_array_equal(dither_digital_silence(wave), out)  # the same every time
+    np.testing.assert_array_equal(dither_digital_silence(out), out)  # no zero runs left
+    speech = rng.uniform(-0.5, 0.5, 500).astype(np.float32)
+    assert dither_digital_silence(speech) is speech  # nothing to do: no copy
+    assert dither_digital_silence(wave) is not wave and wave[2000] == 0  # a copy, unless asked
+    assert dither_digital_silence(wave, in_place=True) is wave and wave[2000] != 0

@@ -100,6 +100,32 @@ def test_quiet_clips_rest_with_lips_shut_and_leave_the_others_as_they_were(tmp_p
         make_synthetic(tmp_path / "bad", 2, quiet=1.5)
 
 
+def test_long_pauses_rest_mid_clip_and_leave_the_other_clips_as_they_were(tmp_path):
+    from gesturegen.data.generate import PAUSE_SECONDS
+    from gesturegen.skeleton import LIP_LOWER_137, LIP_UPPER_137
+
+    make_synthetic(tmp_path / "plain", 20, seed=3, jobs=1)
+    make_synthetic(tmp_path / "p", 20, seed=3, jobs=1, pauses=0.5)
+    plain, paused = _digest(tmp_path / "plain" / "synth"), _digest(tmp_path / "p" / "synth")
+    rows = read_rows(tmp_path / "p" / "synth")
+    with_pause = [r for r in rows if r["pause"]]
+    assert 4 <= len(with_pause) <= 16  # a share of 0.5 of 20 clips
+    for r in rows:  # a clip without a pause is the very same bytes as without the option
+        assert (paused[r["pose_fn"]] == plain[r["pose_fn"]]) == (not r["pause"])
+    for r in with_pause:
+        a, b = (float(x) for x in r["pause"].split()[1].rstrip(" s").split("-"))
+        assert PAUSE_SECONDS[0] - 0.01 <= b - a <= PAUSE_SECONDS[1] + 0.01 and a >= 0.29
+        with np.load(tmp_path / "p" / "synth" / r["pose_fn"]) as z:
+            pose = z["pose"]
+        mid = slice(int((a + (b - a) / 3) * 15), int((b - (b - a) / 3) * 15))  # its middle third
+        lips = np.abs(pose[:, 1, LIP_LOWER_137] - pose[:, 1, LIP_UPPER_137])
+        assert lips[mid].max() < 0.25 * lips.max()  # shut in the middle of the pause
+        speed = np.linalg.norm(np.diff(pose[:, :2, [4, 7]], axis=0), axis=1).mean(axis=1)
+        assert speed[mid].max() < 0.5 * speed.max()  # no stroke there: breath and drift only
+    with pytest.raises(ValueError, match="long-pauses"):
+        make_synthetic(tmp_path / "bad", 2, pauses=-0.1)
+
+
 def _clip(k=0, style=None, wave=None):
     rng = np.random.default_rng(k)
     style = sample_style(rng) if style is None else style

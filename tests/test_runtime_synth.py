@@ -237,3 +237,16 @@ def test_template_from_a_foreign_clip_with_missing_points(model):
     assert np.allclose(z[ok], same[ok], atol=1e-2)  # rescaled by the shoulder width
     vec, meta = model.resolve_template(template_from=foreign)
     assert np.all(np.isfinite(vec)) and meta["example_frames"] == len(kp)
+
+
+def test_digital_silence_is_heard_as_a_16_bit_recordings_dither(model, monkeypatch):
+    from gesturegen import runtime
+    from gesturegen.frontend import dither_digital_silence
+
+    wave = _wave(3 * SR)
+    wave[SR:] = 0  # speech, then two seconds of digital silence
+    kp = model.synthesize(wave, seed=0)[0]
+    assert wave[-1] == 0  # the caller's array is left as it was
+    np.testing.assert_array_equal(kp, model.synthesize(dither_digital_silence(wave), seed=0)[0])
+    monkeypatch.setattr(runtime, "dither_digital_silence", lambda w, in_place: w)
+    assert not np.array_equal(kp, model.synthesize(wave, seed=0)[0])  # it is what changed them

@@ -58,13 +58,17 @@ def test_recipe_writes_a_complete_run(tiny_speaker, tmp_path, recipe):
         assert extras["vae"] is model
 
 
-def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path):
-    train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2))
+@pytest.mark.parametrize("head", ["reference", "linear"])
+def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path, head):
+    train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2, vae_head=head))
     train(opts(tiny_speaker, tmp_path / "gen", recipe="sdt-vae", vae=str(tmp_path / "vae")))
     _, _, vae_extras = load_run(tmp_path / "vae")
     cfg, _, extras = load_run(tmp_path / "gen")
     np.testing.assert_array_equal(extras["templates"], vae_extras["templates"])
     assert cfg["template"]["kind"] == "vae" and extras["vae"] is not None
+    assert read_config(tmp_path / "vae")["model"]["head"] == head == cfg["vae"]["head"]
+    last = extras["vae"].encoder.blocks[-1]  # the linear head is a bare conv: no norm to undo
+    assert isinstance(last, torch.nn.Conv1d) == (head == "linear")
     for a, b in zip(extras["vae"].state_dict().values(), vae_extras["vae"].state_dict().values()):
         assert torch.equal(a, b)
 

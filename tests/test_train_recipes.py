@@ -61,6 +61,10 @@ def test_vae_kl_weight_scales_only_the_kl_term():
                 TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, kl_weight=0.01)):
         with pytest.raises(ValueError, match="--kl-weight"):
             check_options(bad)
+    for bad in (TrainOptions(recipe="vae", data="d", out="o", lr=1e-4, vae_head="mlp"),
+                TrainOptions(recipe="sdt-vae", data="d", out="o", lr=1e-4, vae_head="linear")):
+        with pytest.raises(ValueError, match="--vae-head"):
+            check_options(bad)
 
 
 def test_mouth_loss_sees_only_the_lips_and_adds_its_weight():
@@ -176,3 +180,24 @@ def test_energy_loss_does_not_ask_for_frame_to_frame_jitter():
     copied_jitter = slow + 0.15 * torch.randn(1, 64, 2, 121, generator=rng)
     assert float(energy_l1(slow, truth)) < 0.1 * float(energy_l1(torch.zeros_like(truth), truth))
     assert float(energy_l1(copied_jitter, truth)) > 0.5 * float(energy_l1(slow, truth))
+
+
+def test_template_noise_blurs_only_fixed_templates_by_their_spread():
+    from gesturegen.train.models import build_generator
+    from gesturegen.train.recipes import GeneratorNet
+    from gesturegen.train.setup import check_options
+
+    torch.manual_seed(0)
+    fixed = torch.randn(6, 4) * torch.tensor([1.0, 2.0, 0.5, 3.0])
+    net = GeneratorNet(build_generator("tiny", template_dim=4), 6, "vae", fixed.numpy(),
+                       template_noise=0.5)
+    mel, poses, idx = torch.randn(2, 80, 427), torch.zeros(2, 64, 2, 121), torch.tensor([1, 4])
+    eps = torch.randn(2, 4)
+    _, code = net(mel, poses, idx, eps)
+    torch.testing.assert_close(code, fixed[idx] + 0.5 * fixed.std(dim=0) * eps)
+    _, clean = net(mel, poses, idx)  # no noise drawn (validation, export): the template itself
+    torch.testing.assert_close(clean, fixed[idx])
+    for bad in (TrainOptions(recipe="sdt-vae", data="d", out="o", lr=1e-4, template_noise=-0.1),
+                TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, template_noise=0.5)):
+        with pytest.raises(ValueError, match="--template-noise"):
+            check_options(bad)

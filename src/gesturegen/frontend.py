@@ -23,6 +23,11 @@ CLIP_SAMPLES = 68267  # audio samples in one SDT pack clip (64 / 15 s at 16 kHz,
 # of pose frames' worth of samples, int(64 * 16000 / 15).
 CLIP_AUDIO = CLIP_FRAMES * SAMPLE_RATE // FPS  # 68266 samples
 MIN_SAMPLES = -(-SAMPLE_RATE // FPS)  # 1067 samples: the shortest input that gives one frame
+# Digital silence (runs of exact zeros) is given the dither of a 16-bit recording: a constant
+# input comes out of the generator's instance norms looking like average speech (a window of
+# zeros opened the mouth), while the quietest room tone it was trained on reads as silence.
+DITHER_LSB = 1.0 / 32768  # one step of 16-bit audio
+DITHER_MIN_RUN = HOP_LENGTH  # zeros in a row (10 ms) that count as digital silence
 
 
 def frame_rms(audio, num_frames: int, fps: float = 15.0, sample_rate: int = SAMPLE_RATE):
@@ -47,6 +52,28 @@ def check_mono(audio) -> np.ndarray:
     if not np.all(np.isfinite(wave)):
         raise ValueError("audio: the wave holds NaN or Inf samples")
     return wave
+
+
+def dither_digital_silence(wave: np.ndarray, in_place: bool = False) -> np.ndarray:
+    """The wave with each run of DITHER_MIN_RUN or more exact zeros replaced by triangular
+    (TPDF) dither of +-1 DITHER_LSB peak (-98 dBFS RMS), the same noise for the same input.
+    Speech is never touched; a wave without such a run is returned as it is, and one with
+    them is copied first unless `in_place` (an hour of audio is 230 MB)."""
+    wave = np.asarray(wave, dtype=np.float32)
+    zero = wave == 0
+    if wave.size < DITHER_MIN_RUN or not zero.any():
+        return wave
+    flips = np.flatnonzero(zero[1:] != zero[:-1]) + 1  # where a run of zeros starts or ends
+    bounds = np.concatenate([[0], flips, [wave.size]])
+    firsts = bounds[:-1][zero[bounds[:-1]]]  # the segments that are zeros
+    lasts = bounds[1:][zero[bounds[:-1]]]
+    runs = [(a, b) for a, b in zip(firsts, lasts) if b - a >= DITHER_MIN_RUN]
+    if not runs:
+        return wave
+    out, rng = (wave if in_place else wave.copy()), np.random.default_rng(0)
+    for a, b in runs:
+        out[a:b] = (rng.random(b - a) - rng.random(b - a)) * DITHER_LSB
+    return out
 
 
 def pad_or_trim(wave, length: int) -> np.ndarray:

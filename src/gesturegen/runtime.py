@@ -12,7 +12,7 @@ from gesturegen import audio, flow, skeleton, templates
 from gesturegen.audio import read_wave
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig, check_hashes)
-from gesturegen.frontend import pad_or_trim
+from gesturegen.frontend import dither_digital_silence, pad_or_trim
 # Re-exported: callers have always found the resolver here.
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
@@ -227,6 +227,9 @@ class Model:
         vector, tmeta = self.resolve_template(seed, template, template_index, template_mix,
                                               template_from)
         wave, file_name = read_wave(audio_or_path, sample_rate)
+        # in place where the wave is ours, not the caller's array
+        wave = dither_digital_silence(wave, in_place=not (
+            isinstance(audio_or_path, np.ndarray) and np.shares_memory(wave, audio_or_path)))
         if self.flow is not None:
             poses, tmeta = self.flow.generate(wave, seed, temperature,
                                               self.config.window.min_frames)

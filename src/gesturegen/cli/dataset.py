@@ -50,10 +50,14 @@ def dataset():
               help="Share of clips that hold only room tone (too faint to be speech) or "
                    "digital silence; the speaker rests in them with its lips shut, which "
                    "teaches a model silence.")
+@click.option("--long-pauses", "pause_share", type=click.FloatRange(0, 1), default=0.0,
+              show_default=True,
+              help="Share of speaking clips with a pause of 1.5-3 s cut into the speech; the "
+                   "speaker rests in it, lips shut, as in the pauses of real talk.")
 @verbosity
 @click.pass_context
 def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite, augment, like,
-          quiet_share):
+          quiet_share, pause_share):
     """Generate a synthetic speaker: audio-driven gestures with hidden per-clip styles."""
     # lazily, as every command: --help stays fast
     from gesturegen.data.generate import make_synthetic
@@ -63,7 +67,7 @@ def synth(ctx, out_dir, clips, seed, speaker, audio, languages, jobs, overwrite,
     summary = make_synthetic(out_dir, clips, seed=seed, speaker=speaker, audio=audio,
                              languages=langs, jobs=jobs, overwrite=overwrite,
                              progress=not _quiet(ctx), augment=augment, like=like,
-                             quiet=quiet_share)
+                             quiet=quiet_share, pauses=pause_share)
     split = ", ".join(f"{k} {v}" for k, v in summary["splits"].items())
     short = (f"; the audio folder holds speech for only {summary['clips']} of the "
              f"{clips} clips asked for" if summary["clips"] < clips else "")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import click
 
 from gesturegen.cli.options import is_quiet, verbosity
-from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, TrainOptions
+from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, VAE_HEADS,
+                                      TrainOptions)
 
 
 @click.command()
@@ -70,6 +71,12 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")
+@click.option("--vae-head", type=click.Choice(VAE_HEADS), default="reference", show_default=True,
+              help="The template VAE's mu/logvar layer (--recipe vae): the reference's conv + "
+                   "norm + LeakyReLU, or a plain conv (a code the decoder can use sooner).")
+@click.option("--template-noise", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="sdt-vae: add Gaussian noise of this many template std to each clip's "
+                   "template while training (the generator leans less on the template).")
 @click.option("--init", type=click.Path(file_okay=False), default=None,
               help="Start the model from this run's last weights (fine-tuning; a new run).")
 @verbosity
@@ -77,7 +84,7 @@ from gesturegen.train.options import GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, T
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
-          energy_loss, coupling_loss, kl_weight, init):
+          energy_loss, coupling_loss, kl_weight, vae_head, template_noise, init):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -98,7 +105,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
-        kl_weight=kl_weight, init=init,
+        kl_weight=kl_weight, vae_head=vae_head, template_noise=template_noise, init=init,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, load_audio
+from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, SAMPLE_RATE, load_audio
 from gesturegen.data import sdt
 from gesturegen.data.augment import augment, describe, room_tone
 from gesturegen.data.espeak import LANGUAGES, available, espeak_stream
@@ -28,6 +28,8 @@ SPLIT_OF_DIGIT = ["train"] * 8 + ["dev", "test"]  # clip k goes to SPLIT_OF_DIGI
 STYLES_NAME = "styles.csv"
 INFO_NAME = "dataset.json"
 MIN_SPEECH = 0.3  # a clip cut from a user's file needs speech in this share of its frames
+PAUSE_SECONDS = (1.5, 3.0)  # a long pause cut into a speaking clip (--long-pauses)
+PAUSE_EDGE = 0.3  # s of speech kept at least on either side of it
 # dBFS: a quiet clip's room tone stays under the level at which the synthetic speaker would
 # hear a phrase in it (loudness PHRASE_LOUDNESS above the floor of a quiet clip's reference)
 ROOM_TONE_TOP_DB = QUIET_REF_DB - SILENCE_DB * (1.0 - PHRASE_LOUDNESS)
@@ -56,6 +58,21 @@ def _quiet_clip(job: dict, k: int) -> tuple[np.ndarray, str] | None:
     if not rng.random() < job.get("quiet", 0.0):
         return None
     return room_tone(CLIP_SAMPLES, rng, ROOM_TONE_TOP_DB)
+
+
+def _long_pause(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
+    """Speaking clip k with a pause of PAUSE_SECONDS cut into its speech if it is one of the
+    share job["pauses"] (the speaker stops talking mid-clip, as real talk does for seconds,
+    and rests there), and what was done. Its own random stream, like the quiet clips'."""
+    rng = np.random.default_rng(np.random.SeedSequence([job["seed"], k, 4]))
+    if not rng.random() < job.get("pauses", 0.0):
+        return wave, ""
+    sr = SAMPLE_RATE
+    n = int(rng.uniform(*PAUSE_SECONDS) * sr)
+    start = int(rng.uniform(PAUSE_EDGE * sr, len(wave) - n - PAUSE_EDGE * sr))
+    wave = wave.copy()
+    wave[start:start + n] = 0.0  # the clean speech: the heard audio gets its room later
+    return wave, f"pause {start / sr:.2f}-{(start + n) / sr:.2f} s"
 
 
 def _heard(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
@@ -89,6 +106,9 @@ def _make_task(job: dict) -> list[dict]:
             spoke = {"language": "none", "voice": what}
         elif wave is None:
             wave = babble(CLIP_SAMPLES, r_audio)
+        paused = ""
+        if quiet is None:
+            wave, paused = _long_pause(job, k, wave)
         pose = simulate_clip(wave, style, r_motion, preset=job["like"])["pose"]
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
@@ -100,6 +120,7 @@ def _make_task(job: dict) -> list[dict]:
             "interval_id": name, "pose_fn": pose_fn, "audio_fn": pose_fn, "video_fn": "",
             "speaker": job["speaker"], "index": k, "language": spoke["language"],
             "voice": spoke["voice"], **({"augment": augmented} if job.get("augment") else {}),
+            **({"pause": paused} if job.get("pauses") else {}),
             **{c: f"{style[c]:.6g}" for c in STYLE_COLUMNS},
         })
     return rows
@@ -137,7 +158,8 @@ def check_target(speaker_dir: Path, overwrite: bool) -> None:
 def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                    audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
                    overwrite: bool = False, progress: bool = False,
-                   augment: bool = False, like: str = GENERIC, quiet: float = 0.0) -> dict:
+                   augment: bool = False, like: str = GENERIC, quiet: float = 0.0,
+                   pauses: float = 0.0) -> dict:
     """Generate `clips` synthetic clips into `<out_dir>/<speaker>/`; returns a summary dict.
 
     audio: 'babble' (numpy formant speech), 'espeak' (espeak-ng, `languages` of 'en'/'cmn'),
@@ -146,7 +168,9 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
     (data/augment.py: reverb, noise, telephone, gain) while the motion follows the clean
     audio. like: the speaker preset (data/speakers.py) whose posture and motion statistics the
     speaker is fitted to. quiet: the share of clips that hold room tone, nobody speaking (the
-    speaker rests with its lips shut), so a model learns what silence looks like. Clip k
+    speaker rests with its lips shut), so a model learns what silence looks like. pauses: the
+    share of speaking clips with a pause of 1.5-3 s cut into the speech (PAUSE_SECONDS), so a
+    model learns to rest, lips shut, in the middle of talk too. Clip k
     depends only on (seed, k) (and, for espeak and tts, on its task of
     CLIPS_PER_TASK clips), so the bytes do not depend on jobs.
     """
@@ -154,6 +178,8 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         raise ValueError(f"--clips must be at least 1, got {clips}")
     if not 0.0 <= quiet <= 1.0:
         raise ValueError(f"--quiet-clips must be a share from 0 to 1, got {quiet}")
+    if not 0.0 <= pauses <= 1.0:
+        raise ValueError(f"--long-pauses must be a share from 0 to 1, got {pauses}")
     get_preset(like)  # an unknown name fails here, before any work
     if not speaker or any(c in speaker for c in "/\\") or speaker.startswith("."):
         raise ValueError(f"speaker name {speaker!r} must be a plain folder name")
@@ -180,14 +206,14 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))
         tasks.append({"task": t, "clips": ks, "seed": seed, "speaker": speaker,
                       "speaker_dir": str(speaker_dir), "languages": languages,
-                      "augment": augment, "like": like, "quiet": quiet,
+                      "augment": augment, "like": like, "quiet": quiet, "pauses": pauses,
                       "audio": "folder" if waves is not None else audio,
                       "waves": [waves[k] for k in ks] if waves is not None else None,
                       "sources": [sources[k] for k in ks] if waves is not None else None})
     rows = _run(tasks, jobs, progress)
     info = {"generator": "gesturegen synthetic speaker", "seed": seed, "clips": clips,
             "audio": audio if waves is None else "folder", "languages": list(languages),
-            "augment": augment, "like": like, "quiet_clips": quiet}
+            "augment": augment, "like": like, "quiet_clips": quiet, "long_pauses": pauses}
     return finish_dataset(speaker_dir, rows, info)
 
 
@@ -213,7 +239,7 @@ def _run(tasks: list[dict], jobs: int | None, progress: bool) -> list[dict]:
 
 def finish_dataset(speaker_dir: Path, rows: list[dict], info: dict, styles: bool = True) -> dict:
     """Write processed_137.csv (+ styles.csv), dataset.json and stats.json; a summary."""
-    extra = [c for c in ("language", "voice", "augment") if rows and c in rows[0]]
+    extra = [c for c in ("language", "voice", "augment", "pause") if rows and c in rows[0]]
     sdt.write_rows(speaker_dir, rows, sdt.CSV_COLUMNS + extra)
     if styles:
         sdt.write_rows(speaker_dir, rows, ["index", "pose_fn", "dataset"] + STYLE_COLUMNS,

@@ -83,7 +83,8 @@ def _build(o: TrainOptions, train_set):
         net = BASELINE_NETS[o.recipe](o.preset, train_set)
         return net, net.model, None, None
     if o.recipe == "vae":
-        vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim)
+        vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim,
+                                 head=o.vae_head)
         return VAENet(vae, o.kl_weight), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
@@ -95,7 +96,7 @@ def _build(o: TrainOptions, train_set):
                 "sdt-vae": "vae"}[o.recipe]
     net = GeneratorNet(gen, len(train_set), net_kind, fixed, lambda_motion=o.motion_loss,
                        lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss,
-                       lambda_coupling=o.coupling_loss)
+                       lambda_coupling=o.coupling_loss, template_noise=o.template_noise)
     return net, gen, vae, vae_cfg
 
 
@@ -259,7 +260,7 @@ class _Trainer:
                 group["lr"] = base * factor
         mel, gt = self.mel[idx].to(self.device), self.poses[idx].to(self.device)
         eps = None
-        if o.recipe == "vae":
+        if o.recipe == "vae" or o.template_noise:
             eps = torch.randn((len(idx), o.template_dim), generator=self.noise)
         with self.autocast():
             out = self.wrapped(mel, gt, idx.to(self.device), eps)

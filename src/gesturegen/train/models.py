@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gesturegen.frontend import CLIP_FRAMES  # noqa: F401  (recipes take it from here)
-from gesturegen.train.options import NORMS, PRESET_WIDTHS
+from gesturegen.train.options import NORMS, PRESET_WIDTHS, VAE_HEADS
 
 NUM_LANDMARKS = 121  # points in the model's pose form
 POSE_CHANNELS = 2 * NUM_LANDMARKS  # 242 = x row then y row
@@ -192,12 +192,15 @@ class Generator(nn.Module):
 class PoseSeqEncoder(nn.Module):
     """(B, 64, 2, 121) poses -> (mu, logvar), each (B, D); 5 stride-2 conv blocks."""
 
-    def __init__(self, p: Preset, norm: str, code_dim: int):
+    def __init__(self, p: Preset, norm: str, code_dim: int, head: str = "reference"):
         super().__init__()
         ch = p.ch(256)
         layers = [ConvNormAct(POSE_CHANNELS, ch, norm), ConvNormAct(ch, ch, norm)]
         layers += [ConvNormAct(ch, ch, norm, downsample=True) for _ in range(4)]
-        layers.append(ConvNormAct(ch, 2 * code_dim, norm, downsample=True))
+        if head == "reference":
+            layers.append(ConvNormAct(ch, 2 * code_dim, norm, downsample=True))
+        else:  # "linear": mu and logvar free of the norm (see VAE_HEADS)
+            layers.append(nn.Conv1d(ch, 2 * code_dim, 4, 2, 1))
         self.blocks = nn.Sequential(*layers)
 
     def forward(self, poses):
@@ -229,14 +232,16 @@ class PoseSeqDecoder(nn.Module):
 class TemplateVAE(nn.Module):
     """Pose-sequence VAE whose mu is a clip's template; forward returns (recon, mu, logvar)."""
 
-    def __init__(self, preset="sdt", norm="BN", code_dim=32):
+    def __init__(self, preset="sdt", norm="BN", code_dim=32, head="reference"):
         super().__init__()
         p = get_preset(preset)
         _check_norm(norm)
         if not isinstance(code_dim, int) or code_dim < 1:
             raise ValueError(f"code dim must be a positive integer, got {code_dim!r}")
-        self.preset, self.norm, self.code_dim = p.name, norm, code_dim
-        self.encoder = PoseSeqEncoder(p, norm, code_dim)
+        if head not in VAE_HEADS:
+            raise ValueError(f"unknown VAE head {head!r}; choose one of {', '.join(VAE_HEADS)}")
+        self.preset, self.norm, self.code_dim, self.head = p.name, norm, code_dim, head
+        self.encoder = PoseSeqEncoder(p, norm, code_dim, head)
         self.decoder = PoseSeqDecoder(p, norm, code_dim)
 
     def forward(self, poses, eps=None):
@@ -252,9 +257,9 @@ def build_generator(preset="sdt", template_dim=32, norm="IN*", template="clip") 
     return Generator(preset, template_dim, norm, template)
 
 
-def build_template_vae(preset="sdt", norm="BN", code_dim=32) -> TemplateVAE:
+def build_template_vae(preset="sdt", norm="BN", code_dim=32, head="reference") -> TemplateVAE:
     """The template VAE (pose-sequence autoencoder) with a `code_dim` template."""
-    return TemplateVAE(preset, norm, code_dim)
+    return TemplateVAE(preset, norm, code_dim, head)
 
 
 def num_parameters(model: nn.Module) -> int:

@@ -20,6 +20,11 @@ PRESET_WIDTHS = {"sdt": 1.0,  # the paper: 7,075,122 / 3,164,018 parameters
                  "tiny": 0.0625}  # tests
 PRESET_NAMES = tuple(PRESET_WIDTHS)
 NORMS = ("BN", "IN", "IN*")
+# The template VAE's last encoder layer. "reference": conv -> norm -> LeakyReLU, as the paper's
+# code, so mu and logvar come out batch-normalised: the code's noise (std exp(logvar / 2), about
+# 1) is as large as mu's spread, and a short run's decoder learns to ignore much of the code.
+# "linear": a plain conv with bias, mu and logvar free (docs/results.md (l)).
+VAE_HEADS = ("reference", "linear")
 LAMBDA_GAN = 0.1  # reference VOICE2POSE.POSE_DISCRIMINATOR.LAMBDA_GAN of the s2g config
 DEFAULT_EPOCHS = 100  # reference TRAIN.NUM_EPOCHS
 DEFAULT_LR = 1e-4  # reference TRAIN.LR (Adam, no weight decay)
@@ -64,6 +69,8 @@ class TrainOptions:
     energy_loss: float = 0.0  # weight of the clip motion-statistics L1 (0: the paper's loss)
     coupling_loss: float = 0.0  # weight of the L1 of the hands' velocity correlation
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
+    vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
+    template_noise: float = 0.0  # sdt-vae: Gaussian noise on each template, x its per-dim std
     init: str | None = None  # a run whose model weights start this one (fine-tuning)
 
 
@@ -102,6 +109,14 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"--kl-weight must be 0 or more, got {o.kl_weight}")
     if o.kl_weight is not None and o.recipe != "vae":
         raise ValueError(f"--kl-weight goes with --recipe vae, not {o.recipe}")
+    if o.vae_head not in VAE_HEADS:
+        raise ValueError(f"unknown --vae-head {o.vae_head!r}; choose one of {', '.join(VAE_HEADS)}")
+    if not o.template_noise >= 0:
+        raise ValueError(f"--template-noise must be 0 or more, got {o.template_noise}")
+    if o.template_noise and o.recipe != "sdt-vae":
+        raise ValueError(f"--template-noise goes with --recipe sdt-vae, not {o.recipe}")
+    if o.vae_head != "reference" and o.recipe != "vae":
+        raise ValueError(f"--vae-head goes with --recipe vae, not {o.recipe}")
     if o.init and not o.resume and not os.path.isfile(os.path.join(o.init, CHECKPOINTS,
                                                                     LAST_CHECKPOINT)):
         raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"

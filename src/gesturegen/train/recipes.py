@@ -119,9 +119,11 @@ class GeneratorNet(nn.Module):
 
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
-                 lambda_energy: float = 0.0, lambda_coupling: float = 0.0):
+                 lambda_energy: float = 0.0, lambda_coupling: float = 0.0,
+                 template_noise: float = 0.0):
         super().__init__()
         self.model = generator
+        self.template_noise = float(template_noise)
         # the optional terms beside the paper's L1: (loss name, weight, function), in order
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
@@ -134,11 +136,14 @@ class GeneratorNet(nn.Module):
             self.templates = nn.Parameter(torch.zeros(shape))  # zero init, as the paper
         elif kind == "vae":
             self.register_buffer("templates", torch.as_tensor(fixed, dtype=torch.float32))
+            self.register_buffer("template_std", self.templates.std(dim=0))
         else:
             self.templates = None
 
     def forward(self, mel, poses, index, noise=None):
         code = None if self.templates is None else self.templates[index]
+        if noise is not None and self.kind == "vae":  # --template-noise: a blurred template
+            code = code + self.template_noise * self.template_std * noise.to(code)
         pred = self.model(mel, poses.shape[1], code)
         return pred, code
 

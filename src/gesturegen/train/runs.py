@@ -65,7 +65,8 @@ def build_model(config: dict):
     if m["kind"] in BASELINE_KINDS:
         return BASELINE_KINDS[m["kind"]](m["preset"])
     if m["kind"] == "vae":
-        return build_template_vae(m["preset"], norm=m["norm"], code_dim=m["template_dim"])
+        return build_template_vae(m["preset"], norm=m["norm"], code_dim=m["template_dim"],
+                                  head=m.get("head", "reference"))
     template = {"none": None, "frame-bp": "frame"}.get(config["template"]["kind"], "clip")
     return build_generator(m["preset"], template_dim=m["template_dim"], norm=m["norm"],
                            template=template)
@@ -146,7 +147,8 @@ def read_metrics(run_dir) -> list:
 
 def _vae_from_state(vae_config: dict, state_dict):
     vae = build_template_vae(vae_config["preset"], norm=vae_config["norm"],
-                             code_dim=vae_config["template_dim"])
+                             code_dim=vae_config["template_dim"],
+                             head=vae_config.get("head", "reference"))
     vae.load_state_dict(state_dict)
     return vae.eval()
 
