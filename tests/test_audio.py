@@ -174,3 +174,28 @@ def test_digital_silence_gets_16_bit_dither_and_nothing_else_does():
     assert dither_digital_silence(speech) is speech  # nothing to do: no copy
     assert dither_digital_silence(wave) is not wave and wave[2000] == 0  # a copy, unless asked
     assert dither_digital_silence(wave, in_place=True) is wave and wave[2000] != 0
+
+
+def test_zero_runs_are_found_as_a_plain_scan_finds_them():
+    from gesturegen.frontend import DITHER_MIN_RUN, _zero_runs
+
+    def plain(w):  # sample by sample
+        runs, i = [], 0
+        while i < len(w):
+            j = i
+            while j < len(w) and w[j] == 0:
+                j += 1
+            if j - i >= DITHER_MIN_RUN:
+                runs.append((i, j))
+            i = max(j, i + 1)
+        return runs
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # runs at the start, the end, across blocks, touching, lone zeros
+        n = int(rng.integers(1, 2000))
+        w = rng.uniform(-1, 1, n).astype(np.float32)
+        for _ in range(int(rng.integers(0, 6))):
+            a = int(rng.integers(0, n))
+            w[a:a + int(rng.integers(1, 3 * DITHER_MIN_RUN))] = 0
+        w[rng.random(n) < 0.1] = 0
+        assert _zero_runs(w) == plain(w)

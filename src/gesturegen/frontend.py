@@ -60,20 +60,40 @@ def dither_digital_silence(wave: np.ndarray, in_place: bool = False) -> np.ndarr
     Speech is never touched; a wave without such a run is returned as it is, and one with
     them is copied first unless `in_place` (an hour of audio is 230 MB)."""
     wave = np.asarray(wave, dtype=np.float32)
-    zero = wave == 0
-    if wave.size < DITHER_MIN_RUN or not zero.any():
-        return wave
-    flips = np.flatnonzero(zero[1:] != zero[:-1]) + 1  # where a run of zeros starts or ends
-    bounds = np.concatenate([[0], flips, [wave.size]])
-    firsts = bounds[:-1][zero[bounds[:-1]]]  # the segments that are zeros
-    lasts = bounds[1:][zero[bounds[:-1]]]
-    runs = [(a, b) for a, b in zip(firsts, lasts) if b - a >= DITHER_MIN_RUN]
+    runs = _zero_runs(wave)
     if not runs:
         return wave
     out, rng = (wave if in_place else wave.copy()), np.random.default_rng(0)
     for a, b in runs:
         out[a:b] = (rng.random(b - a) - rng.random(b - a)) * DITHER_LSB
     return out
+
+
+def _zero_runs(wave: np.ndarray) -> list[tuple[int, int]]:
+    """[a, b) of each run of at least DITHER_MIN_RUN exact zeros.
+
+    Such a run holds a whole aligned block of DITHER_MIN_RUN // 3 samples even where it ends
+    in the last, partial block, so only all-zero blocks are looked for (a chunk at a time:
+    an hour of speech needs no temporaries of its size), then each is grown to its run."""
+    block = DITHER_MIN_RUN // 3
+    whole = wave.size // block * block
+    chunk = block * 65536
+    found = [np.flatnonzero(~np.any(wave[s:min(s + chunk, whole)].reshape(-1, block), axis=1))
+             + s // block for s in range(0, whole, chunk)]
+    found = np.concatenate(found) if found else np.zeros(0, np.int64)
+    if not found.size:
+        return []
+    breaks = np.flatnonzero(np.diff(found) > 1)  # consecutive zero blocks make one stretch
+    runs = []
+    for first, last in zip(found[np.r_[0, breaks + 1]], found[np.r_[breaks, found.size - 1]]):
+        a, b = int(first) * block, (int(last) + 1) * block
+        left = np.flatnonzero(wave[max(0, a - block):a])  # fewer than a block of zeros
+        a = max(0, a - block) + int(left[-1]) + 1 if left.size else max(0, a - block)
+        right = np.flatnonzero(wave[b:b + block])
+        b = b + int(right[0]) if right.size else min(wave.size, b + block)
+        if b - a >= DITHER_MIN_RUN:
+            runs.append((a, b))
+    return runs
 
 
 def pad_or_trim(wave, length: int) -> np.ndarray:
