@@ -23,7 +23,7 @@ import numpy as np
 
 import gesturegen
 from gesturegen import realism
-from gesturegen.audio import SAMPLE_RATE, load_audio
+from gesturegen.audio import SAMPLE_RATE, load_audio, num_frames
 
 END_FRAMES = 8  # frames at a clip's end whose wrist speed is compared with the median
 SILENCE_S = 5.0  # seconds of near-silence for the stillness check
@@ -103,7 +103,7 @@ def speaker_row(preset: str, path: str, seeds: int = 4) -> dict:
     from gesturegen.data.synthetic import sample_style, simulate_clip
 
     wave = load_audio(path)
-    n = len(wave) * 15 // SAMPLE_RATE
+    n = num_frames(len(wave))
     takes = []
     for s in range(seeds):
         rng = np.random.default_rng(s)

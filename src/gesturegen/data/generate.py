@@ -67,12 +67,11 @@ def _long_pause(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
     rng = np.random.default_rng(np.random.SeedSequence([job["seed"], k, 4]))
     if not rng.random() < job.get("pauses", 0.0):
         return wave, ""
-    sr = SAMPLE_RATE
-    n = int(rng.uniform(*PAUSE_SECONDS) * sr)
-    start = int(rng.uniform(PAUSE_EDGE * sr, len(wave) - n - PAUSE_EDGE * sr))
+    n = int(rng.uniform(*PAUSE_SECONDS) * SAMPLE_RATE)
+    start = int(rng.uniform(PAUSE_EDGE * SAMPLE_RATE, len(wave) - n - PAUSE_EDGE * SAMPLE_RATE))
     wave = wave.copy()
     wave[start:start + n] = 0.0  # the clean speech: the heard audio gets its room later
-    return wave, f"pause {start / sr:.2f}-{(start + n) / sr:.2f} s"
+    return wave, f"pause {start / SAMPLE_RATE:.2f}-{(start + n) / SAMPLE_RATE:.2f} s"
 
 
 def _heard(job: dict, k: int, wave: np.ndarray) -> tuple[np.ndarray, str]:
@@ -106,9 +105,7 @@ def _make_task(job: dict) -> list[dict]:
             spoke = {"language": "none", "voice": what}
         elif wave is None:
             wave = babble(CLIP_SAMPLES, r_audio)
-        paused = ""
-        if quiet is None:
-            wave, paused = _long_pause(job, k, wave)
+        wave, paused = (wave, "") if quiet is not None else _long_pause(job, k, wave)
         pose = simulate_clip(wave, style, r_motion, preset=job["like"])["pose"]
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
