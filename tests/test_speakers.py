@@ -170,6 +170,24 @@ def test_minimum_jerk_keyframes():
     assert g.min_jerk(np.array([0.0, 0.5, 1.0])).tolist() == [0.0, 0.5, 1.0]
 
 
+def test_beats_slow_a_moving_hand_on_their_onsets_one_at_a_time():
+    style = {"beat_hands": [1.0, 1.0], "beat_rate_gain": 2.0, "amplitude": 1.0,
+             "beat_gain": 1.0}  # chance 1.8: every strong onset is offered a beat
+    onsets = np.array([20.0, 22.0, 45.0])  # the second falls inside the first beat
+    out = g.beats(onsets, np.array([1.0, 1.0, 0.9]), style, np.random.default_rng(0), 70)
+    assert out.shape == (2, 70, 4)
+    speed = np.linalg.norm(np.diff(out[0], axis=0), axis=-1)  # joint space, per frame
+    moving = speed > 1e-9
+    runs = np.flatnonzero(np.diff(moving.astype(int)) == 1)
+    assert len(runs) == 2  # two beats, not three: beats never overlap
+    v = np.linalg.norm(np.gradient(out[0], axis=0), axis=-1)  # speed at each frame
+    for te in (20, 45):
+        near = v[te - 3:te + 4]
+        assert np.argmin(near) == 3  # the onset undercuts the 3 frames on each side
+        assert v[te] > 0.3 * v[te - 5:te + 6].mean()  # and the hand is still moving there
+    assert np.all(out[:, :10] == 0) and np.all(out[:, 60:] == 0)  # nothing outside a beat
+
+
 def test_phrases_merge_short_pauses():
     loud = np.zeros(60)
     loud[5:20] = 1.0

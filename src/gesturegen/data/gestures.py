@@ -3,9 +3,11 @@
 After McNeill and Kendon: speech comes in phrases; a phrase may carry a gesture unit made of
 strokes whose apex lands on a prosodic peak, holds between them, and a retraction to rest in
 the pause after it. Each arm has its own phases; a unit is one-handed, two-handed with each
-hand on its own, or mirrored. Beats (small, quick flicks) ride on stressed syllables. Every
-movement between two keyframes follows a minimum-jerk profile (Flash and Hogan 1985), the
-bell-shaped speed of human reaching.
+hand on its own, or mirrored. Beats ride on strong syllable onsets: a drop and rise of the
+forearm with a small sideways loop, so the hand slows at the onset without stopping (the
+motion beat of BEAT/EMAGE: a speed minimum of a moving joint). Every movement between two
+keyframes follows a minimum-jerk profile (Flash and Hogan 1985), the bell-shaped speed of
+human reaching.
 
 An arm's state is a vector of STATE_DIM numbers: four joint angles (abduction, flexion,
 internal rotation, elbow flexion; radians), forearm pronation and wrist flexion (radians),
@@ -33,6 +35,10 @@ SHAPE_NAMES = tuple(SHAPES)
 PHRASE_LOUDNESS = 0.3  # loudness (0..1) above which a frame is speech
 PHRASE_MERGE = 6  # frames: pauses shorter than this do not end a phrase (0.4 s)
 RETRACT_GAP = 11  # frames: a pause at least this long sends the hands back to rest (0.73 s)
+BEAT_FRAMES = (8.0, 10.0)  # a beat's duration (0.53-0.67 s), see beats()
+BEAT_CHANCE = 0.9  # of a strong onset getting a beat, times the style's beat_rate_gain
+BEAT_DROP = np.radians([2.0, 6.0, -4.0, -18.0])  # a beat's full drop, per joint
+BEAT_LOOP = np.radians([0.0, 0.0, 7.2, 0.0])  # its sideways swing (internal rotation)
 MODES = ("none", "right", "left", "both", "mirror")  # who gestures in a phrase
 
 
@@ -77,10 +83,13 @@ def phrases(loudness: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in merged if b - a >= 3]
 
 
-def _beat(tau: np.ndarray, width: float) -> np.ndarray:
-    """A quick out-and-back flick: sin^2 over `width` frames, peaking at tau = 0."""
+def _beat(tau: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """A beat over `width` frames centred on tau = 0: the drop cos^2(pi tau / w), deepest at
+    0, and the sideways swing sin(pi tau / w) cos^2(pi tau / w), fastest at 0. Both have zero
+    velocity at the edges, so a beat starts and ends smoothly."""
     inside = np.abs(tau) < width / 2
-    return np.where(inside, np.cos(np.pi * tau / width) ** 2, 0.0)
+    c, s = np.cos(np.pi * tau / width), np.sin(np.pi * tau / width)
+    return np.where(inside, c * c, 0.0), np.where(inside, s * c * c, 0.0)
 
 
 class ArmPlanner:
@@ -195,20 +204,33 @@ def plan_arms(feats: dict, rest: np.ndarray, space: dict, style: dict, rng,
     states = np.stack([trajectory(arm.keys, n) for arm in arms])
     active = np.stack([np.linalg.norm(st[:, ANGLES] - arm.rest[ANGLES], axis=-1)
                        for st, arm in zip(states, arms)])
-    states[:, :, ANGLES] += beats(events, strength, style, rng, n)
+    states[:, :, ANGLES] += beats(feats["onsets"], feats["onset_strength"], style, rng, n)
     return states, active
 
 
-def beats(events, strength, style, rng, n: int) -> np.ndarray:
-    """Beat flicks (2, n, 4) on stressed syllables: a small quick drop of the forearm."""
+def beats(onsets, strength, style, rng, n: int) -> np.ndarray:
+    """Beats (2, n, 4) on strong syllable onsets, at most one at a time.
+
+    A beat's bottom lands on its onset, where the forearm's drop turns; the sideways swing
+    (BEAT_LOOP, 0.4 of the drop's peak speed at full size) keeps the hand moving there, so the
+    onset is a speed minimum of a moving wrist, not a stop. 8-10 frames: a speed minimum must
+    undercut the 3 frames on each side (metrics.BC_ORDER at 15 fps), so a shorter beat's
+    bottom merges with the stillness around it.
+    """
     t = np.arange(n, dtype=np.float64)
     out = np.zeros((2, n, 4))
     gain = np.asarray(style["beat_hands"])
-    for te, se in zip(events, strength):
-        if se < 0.8 or rng.random() > 0.6 * style["beat_rate_gain"]:
+    end = -np.inf  # the frame the last beat ends
+    for te, se in zip(onsets, strength):
+        if se < 0.8 or rng.random() > BEAT_CHANCE * style["beat_rate_gain"]:
             continue
-        k = _beat(t - te, rng.uniform(2.5, 4.0))
+        width = rng.uniform(*BEAT_FRAMES)
+        if te - width / 2 < end:
+            continue
+        end = te + width / 2
+        drop, swing = _beat(t - te, width)
+        shape = drop[:, None] * BEAT_DROP + swing[:, None] * BEAT_LOOP
         for s in range(2):
             amp = gain[s] * se * style["amplitude"] * style["beat_gain"] * rng.uniform(0.5, 1.2)
-            out[s] += amp * k[:, None] * np.radians([1.0, 3.0, -2.0, -9.0])
+            out[s] += amp * shape
     return out
