@@ -43,6 +43,21 @@ def frame_rms(audio, num_frames: int, fps: float = 15.0, sample_rate: int = SAMP
     return np.sqrt(energy / np.diff(edges))
 
 
+SILENCE_DB = 30.0  # dB under the input's 95th-percentile frame RMS: silent
+SILENCE_FLOOR = 1e-3  # frame RMS (-60 dBFS) below which a frame is silent at any level
+
+
+def silent_frames(rms: np.ndarray) -> np.ndarray:
+    """Which frames are silent, from their RMS (``frame_rms``): below max(P95 x 10^(-30/20),
+    1e-3), 30 dB under the input's loud level or under -60 dBFS whatever the level (noise at
+    10-30 dB SNR is then not silence). Non-finite RMS values are left out of the P95."""
+    rms = np.asarray(rms, dtype=np.float64)
+    finite = rms[np.isfinite(rms)]
+    if finite.size == 0:
+        return np.zeros(rms.shape, dtype=bool)
+    return rms < max(np.percentile(finite, 95) * 10.0 ** (-SILENCE_DB / 20.0), SILENCE_FLOOR)
+
+
 def check_mono(audio) -> np.ndarray:
     """A mono float32 wave of finite samples (ValueError otherwise)."""
     wave = np.asarray(audio, dtype=np.float32)

@@ -28,7 +28,7 @@ k at frame t; the wrists are 4 (right) and 7 (left); v(t) = p(t+1) - p(t).
 Audio (16 kHz mono float): frame i's RMS is taken over its own samples
 [round(i sr / fps), round((i + 1) sr / fps)); a frame is silent when its RMS is below
 max(P95(RMS) x 10^(-30/20), 1e-3): 30 dB under the clip's loud level, or under -60 dBFS
-whatever the level (noise at 10-30 dB SNR is then not silence). Beats: S = mean over the two
+whatever the level (noise at 10-30 dB SNR is then not silence; ``frontend.silent_frames``). Beats: S = mean over the two
 wrists of mean over audio onsets a of exp(-d(a)^2 / (2 x 0.1^2)), d(a) the distance (s) to
 the wrist's nearest motion beat (a local minimum of its np.gradient speed over 3 frames each
 side, faster than 0.3 x its mean speed: ``metrics.motion_beats``' rule on the wrists alone);
@@ -43,7 +43,7 @@ import math
 import numpy as np
 
 from gesturegen import metrics as M
-from gesturegen.frontend import SAMPLE_RATE, check_mono, frame_rms
+from gesturegen.frontend import SAMPLE_RATE, check_mono, frame_rms, silent_frames
 from gesturegen.skeleton import NUM_KEYPOINTS
 
 # The points measured, gathered once so a long take never copies all 137 points.
@@ -54,8 +54,6 @@ _HANDS = (slice(8, 29), slice(29, 50))  # left 95..115, right 116..136; the wris
 STROKE_SPEED = 5.0  # % SW per frame: a hand faster than this is in a stroke
 LIP_SW = 320.0  # px: lip gaps are reported as if the shoulders were 320 px apart
 LIP_CLOSED = 3.0  # px at SW 320 px: a smaller inner-lip gap is a closed mouth
-SILENCE_DB = 30.0  # dB under the clip's 95th-percentile frame RMS: silent
-SILENCE_FLOOR = 1e-3  # frame RMS (-60 dBFS) below which a frame is silent at any level
 BEAT_SIGMA = 0.1  # s, Gaussian width of the beat score
 BEAT_SHIFTS = 200  # circular shifts of the onsets for the chance distribution
 BEAT_MIN_SHIFT = 0.5  # s: shifts closer to 0 (or to a full turn) are left out
@@ -234,7 +232,7 @@ def _audio_measures(p: np.ndarray, sw: float, audio, fps: float, sample_rate: in
     wave = check_mono(audio)
     rms = frame_rms(wave, len(p), fps, sample_rate)
     gap = _norm(p[:len(rms), _LIPS[0]] - p[:len(rms), _LIPS[1]])
-    silent = rms < max(_pct(rms, 95) * 10.0 ** (-SILENCE_DB / 20.0), SILENCE_FLOOR)
+    silent = silent_frames(rms)
     closed = gap * LIP_SW / sw < LIP_CLOSED
     counted = silent & np.isfinite(gap * LIP_SW / sw)
     return {

@@ -12,15 +12,17 @@ from gesturegen import audio, flow, skeleton, templates
 from gesturegen.audio import read_wave
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig, check_hashes)
-from gesturegen.frontend import dither_digital_silence, pad_or_trim
+from gesturegen.frontend import dither_digital_silence, frame_rms, pad_or_trim, silent_frames
 # Re-exported: callers have always found the resolver here.
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
 from gesturegen.sessions import cached_sha256, get_session
-from gesturegen.windows import crossfade_into, plan_windows  # re-exported: part of the API
+from gesturegen.windows import crossfade_into, long_pauses, plan_windows  # re-exported: part of the API
 
 DEFAULT_MODEL = "default"
 EDGE_FRAMES = 9  # frames of mirrored audio run past each end of the input, then cut (0.6 s)
+LONG_PAUSE_S = 2.5  # s of silence rendered from its own audio alone (Model._render_pauses)
+PAUSE_FADE = 8  # frames (0.53 s) over which a take moves into and out of such a pause
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "find_models", "model_search_path", "plan_windows", "crossfade_into"]
@@ -174,7 +176,9 @@ class Model:
         windows = plan_windows(total, int(round(cfg.window.seconds * fps)),
                                int(round(cfg.window.overlap * fps)), align)
         if len(windows) == 1:
-            return self._run_window(wave, 0, total, vector)
+            out = self._run_window(wave, 0, total, vector)
+            self._render_pauses(wave, out, vector)
+            return out
         out = np.empty((total, 2, cfg.num_landmarks), dtype=np.float32)
         bar = None
         if progress:
@@ -190,7 +194,32 @@ class Model:
                 bar.update(1)
         if bar is not None:
             bar.close()
+        self._render_pauses(wave, out, vector)
         return out
+
+    def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:
+        """Render each pause of LONG_PAUSE_S or more from its own audio alone, faded in and out
+        of the take over PAUSE_FADE frames, in place.
+
+        Models learn from short clips (4.27 s) whose pauses are under a second and whose
+        quiet clips are silent throughout; in a window with speech around it, the middle of a
+        pause of seconds slowly opens the mouth (docs/results.md (l)). A pass over the silence
+        alone is a quiet clip's input, which gives a shut mouth and a calm body. The pass
+        starts and ends EDGE_FRAMES inside the silence, so even its context is silent."""
+        cfg = self.config
+        fps = int(cfg.fps)
+        silent = np.zeros(len(out), dtype=bool)
+        rms = frame_rms(wave, len(out), fps, cfg.sample_rate)
+        silent[:len(rms)] = silent_frames(rms)
+        for a, b in long_pauses(silent, int(round(LONG_PAUSE_S * fps)), EDGE_FRAMES):
+            fade_in = 0 if a == 0 else PAUSE_FADE
+            fade_out = 0 if b == len(out) else PAUSE_FADE
+            if b - a < fade_in + fade_out + 1:
+                continue
+            after = out[b - fade_out:b].copy()  # the take as it was, to fade back into
+            crossfade_into(out, self._run_window(wave, a, b, vector), a, a + fade_in)
+            if fade_out:
+                crossfade_into(out, after, b - fade_out, b)
 
     def synthesize(self, audio_or_path, seed=None, template=None, template_index=None,
                    template_mix=None, template_from=None, size=None, progress=False,

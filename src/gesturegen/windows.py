@@ -6,7 +6,7 @@ import numpy as np
 
 MAX_FADE_GAIN = 2.0  # the cross-fade scales motion by at most this (or 1 / this)
 
-__all__ = ["plan_windows", "crossfade_into"]
+__all__ = ["plan_windows", "crossfade_into", "long_pauses"]
 
 
 def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> list[tuple]:
@@ -23,6 +23,25 @@ def plan_windows(num_frames: int, window: int, overlap: int, align: int = 1) -> 
     if last > starts[-1]:
         starts.append(last)
     return [(s, s + window) for s in starts[:-1]] + [(starts[-1], num_frames)]
+
+
+def long_pauses(silent: np.ndarray, min_frames: int, margin: int) -> list[tuple[int, int]]:
+    """Frame spans [a, b) to render as silence on their own: each run of at least
+    `min_frames` silent frames, less `margin` frames at an end next to sound (an end at the
+    input's start or end keeps its frames). The whole input silent gives no span: it is one
+    silent pass already."""
+    silent = np.asarray(silent, dtype=bool)
+    if silent.all():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], silent.astype(np.int8), [0]])))
+    spans = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a < min_frames:
+            continue
+        a2, b2 = (a if a == 0 else a + margin), (b if b == silent.size else b - margin)
+        if b2 > a2:
+            spans.append((int(a2), int(b2)))
+    return spans
 
 
 def crossfade_into(out: np.ndarray, chunk: np.ndarray, start: int, prev_end: int) -> None:

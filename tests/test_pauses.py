@@ -1,0 +1,88 @@
+"""Long pauses: found from the frames' RMS, rendered from their own silence, faded in and out."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gesturegen import runtime
+from gesturegen.frontend import frame_rms, silent_frames
+from gesturegen.runtime import EDGE_FRAMES, PAUSE_FADE, load_model
+from gesturegen.windows import long_pauses
+
+TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
+SR, FPS = 16000, 15
+
+
+def _speech(seconds, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * SR)) / SR
+    return (rng.standard_normal(t.size) * 0.1 * (1 + np.sin(2 * np.pi * 3 * t))).astype(np.float32)
+
+
+def _with_pause(seed, before=4.2, pause=4.2, after=4.2):
+    """Speech, `pause` s of a -80 dBFS hiss, speech; and the pause's frames [p0, p1)."""
+    hiss = (np.random.default_rng(99).standard_normal(int(pause * SR)) * 1e-4).astype(np.float32)
+    wave = np.concatenate([_speech(before, seed), hiss, _speech(after, seed + 1)])
+    return wave, (int(before * FPS), int((before + pause) * FPS))
+
+
+def test_silent_frames_follow_the_loud_level_and_the_floor():
+    rms = np.array([0.1, 0.1, 0.1, 0.005, 0.002, 0.0005, np.nan])
+    # 30 dB under P95 (0.1) is 0.00316: the 0.002 and 0.0005 frames; NaN is never silent
+    assert silent_frames(rms).tolist() == [False, False, False, False, True, True, False]
+    quiet = np.array([0.002, 0.002, 0.0009, 0.0001])  # a quiet input: the -60 dBFS floor rules
+    assert silent_frames(quiet).tolist() == [False, False, True, True]
+    assert silent_frames(np.full(4, np.nan)).tolist() == [False] * 4
+
+
+def test_long_pauses_keep_a_margin_next_to_sound_only():
+    s = np.zeros(100, dtype=bool)
+    s[10:50] = True  # 40 frames inside: margin both ends
+    s[60:65] = True  # too short
+    s[80:] = True  # runs to the end: no margin there
+    assert long_pauses(s, 30, 9) == [(19, 41)]
+    assert long_pauses(s, 20, 9) == [(19, 41), (89, 100)]
+    start = np.r_[np.ones(30, bool), np.zeros(5, bool)]  # a run from the start keeps frame 0
+    assert long_pauses(start, 20, 9) == [(0, 21)]
+    assert long_pauses(np.ones(50, bool), 20, 9) == []  # all silence is one silent pass already
+    assert long_pauses(np.zeros(50, bool), 20, 9) == []
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model(TINY)
+
+
+def test_a_long_pause_does_not_hear_the_speech_around_it(model):
+    wave_a, (p0, p1) = _with_pause(1)
+    wave_b, _ = _with_pause(7)  # other speech, the same pause
+    assert silent_frames(frame_rms(wave_a, 200))[p0:p1].all()
+    a = model.synthesize(wave_a, template_index=3)[0]
+    b = model.synthesize(wave_b, template_index=3)[0]
+    inner = slice(p0 + EDGE_FRAMES + PAUSE_FADE, p1 - EDGE_FRAMES - PAUSE_FADE)
+    assert inner.stop - inner.start >= 20
+    np.testing.assert_array_equal(a[inner], b[inner])  # the pause is rendered from itself
+    assert not np.allclose(a[:p0], b[:p0])  # while the speech differs
+
+
+def test_pause_pass_changes_only_the_pause_and_fades_smoothly(model, monkeypatch):
+    wave, (p0, p1) = _with_pause(1)
+    with_pass = model.synthesize(wave, template_index=3)[0]
+    monkeypatch.setattr(runtime, "LONG_PAUSE_S", 1e9)  # no pause is long enough
+    without = model.synthesize(wave, template_index=3)[0]
+    a, b = p0 + EDGE_FRAMES, p1 - EDGE_FRAMES
+    np.testing.assert_array_equal(with_pass[:a], without[:a])
+    np.testing.assert_array_equal(with_pass[b:], without[b:])
+    assert not np.allclose(with_pass[a:b], without[a:b])
+    # The pause pass fades in and out: at its first and last frame the take is still mostly
+    # what it was; in its middle it is the pause pass alone.
+    diff = np.abs(with_pass[..., :2] - without[..., :2]).mean(axis=(1, 2))
+    middle = diff[a + PAUSE_FADE:b - PAUSE_FADE].mean()
+    assert diff[a] < 0.25 * middle and diff[b - 1] < 0.25 * middle
+
+
+def test_a_pause_at_the_end_runs_to_the_end(model):
+    wave, _ = _with_pause(1, after=0.0)
+    kp = model.synthesize(wave, template_index=3)[0]
+    assert kp.shape[0] == len(wave) * FPS // SR and np.all(np.isfinite(kp))
