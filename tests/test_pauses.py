@@ -7,7 +7,7 @@ import pytest
 
 from gesturegen import runtime
 from gesturegen.frontend import frame_rms, silent_frames
-from gesturegen.runtime import EDGE_FRAMES, PAUSE_FADE, load_model
+from gesturegen.runtime import PAUSE_FADE, PAUSE_MARGIN, load_model
 from gesturegen.windows import long_pauses
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
@@ -60,7 +60,7 @@ def test_a_long_pause_does_not_hear_the_speech_around_it(model):
     assert silent_frames(frame_rms(wave_a, 200))[p0:p1].all()
     a = model.synthesize(wave_a, template_index=3)[0]
     b = model.synthesize(wave_b, template_index=3)[0]
-    inner = slice(p0 + EDGE_FRAMES + PAUSE_FADE, p1 - EDGE_FRAMES - PAUSE_FADE)
+    inner = slice(p0 + PAUSE_MARGIN + PAUSE_FADE, p1 - PAUSE_MARGIN - PAUSE_FADE)
     assert inner.stop - inner.start >= 20
     np.testing.assert_array_equal(a[inner], b[inner])  # the pause is rendered from itself
     assert not np.allclose(a[:p0], b[:p0])  # while the speech differs
@@ -71,7 +71,7 @@ def test_pause_pass_changes_only_the_pause_and_fades_smoothly(model, monkeypatch
     with_pass = model.synthesize(wave, template_index=3)[0]
     monkeypatch.setattr(runtime, "LONG_PAUSE_S", 1e9)  # no pause is long enough
     without = model.synthesize(wave, template_index=3)[0]
-    a, b = p0 + EDGE_FRAMES, p1 - EDGE_FRAMES
+    a, b = p0 + PAUSE_MARGIN, p1 - PAUSE_MARGIN
     np.testing.assert_array_equal(with_pass[:a], without[:a])
     np.testing.assert_array_equal(with_pass[b:], without[b:])
     assert not np.allclose(with_pass[a:b], without[a:b])

@@ -23,6 +23,7 @@ DEFAULT_MODEL = "default"
 EDGE_FRAMES = 9  # frames of mirrored audio run past each end of the input, then cut (0.6 s)
 LONG_PAUSE_S = 2.5  # s of silence rendered from its own audio alone (Model._render_pauses)
 PAUSE_FADE = 8  # frames (0.53 s) over which a take moves into and out of such a pause
+PAUSE_MARGIN = 3  # frames (0.2 s) at each end of a pause left to the speech around it
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
 
 __all__ = ["Model", "load_model", "bundled_models", "find_models", "model_search_path", "plan_windows", "crossfade_into"]
@@ -205,19 +206,23 @@ class Model:
         quiet clips are silent throughout; in a window with speech around it, the middle of a
         pause of seconds slowly opens the mouth (docs/results.md (l)). A pass over the silence
         alone is a quiet clip's input, which gives a shut mouth and a calm body. The pass
-        starts and ends EDGE_FRAMES inside the silence, so even its context is silent."""
+        hears the pause's own audio and nothing else (mirrored at its ends, like an input's);
+        the speech passes keep PAUSE_MARGIN frames at each end, where a mouth closes after
+        speech and opens before it."""
         cfg = self.config
-        fps = int(cfg.fps)
+        fps, sr = int(cfg.fps), cfg.sample_rate
         silent = np.zeros(len(out), dtype=bool)
-        rms = frame_rms(wave, len(out), fps, cfg.sample_rate)
+        rms = frame_rms(wave, len(out), fps, sr)
         silent[:len(rms)] = silent_frames(rms)
-        for a, b in long_pauses(silent, int(round(LONG_PAUSE_S * fps)), EDGE_FRAMES):
+        for a, b in long_pauses(silent, int(round(LONG_PAUSE_S * fps)), PAUSE_MARGIN):
             fade_in = 0 if a == 0 else PAUSE_FADE
             fade_out = 0 if b == len(out) else PAUSE_FADE
             if b - a < fade_in + fade_out + 1:
                 continue
             after = out[b - fade_out:b].copy()  # the take as it was, to fade back into
-            crossfade_into(out, self._run_window(wave, a, b, vector), a, a + fade_in)
+            first = a * sr // fps
+            pause = wave[first:first + (b - a) * sr // fps + 1]  # covers frames [a, b)
+            crossfade_into(out, self._run_window(pause, 0, b - a, vector), a, a + fade_in)
             if fade_out:
                 crossfade_into(out, after, b - fade_out, b)
 
