@@ -20,10 +20,14 @@ def _speech(seconds, seed):
     return (rng.standard_normal(t.size) * 0.1 * (1 + np.sin(2 * np.pi * 3 * t))).astype(np.float32)
 
 
-def _with_pause(seed, before=4.2, pause=4.2, after=4.2):
-    """Speech, `pause` s of a -80 dBFS hiss, speech; and the pause's frames [p0, p1)."""
-    hiss = (np.random.default_rng(99).standard_normal(int(pause * SR)) * 1e-4).astype(np.float32)
-    wave = np.concatenate([_speech(before, seed), hiss, _speech(after, seed + 1)])
+def _with_pause(seed, before=4.2, pause=4.2, after=4.2, hum=False):
+    """Speech, `pause` s of a -80 dBFS hiss (or a -70 dBFS mains hum), speech; and the
+    pause's frames [p0, p1)."""
+    n = int(pause * SR)
+    quiet = (np.random.default_rng(99).standard_normal(n) * 1e-4).astype(np.float32)
+    if hum:
+        quiet = (4.5e-4 * np.sin(2 * np.pi * 50 * np.arange(n) / SR)).astype(np.float32)
+    wave = np.concatenate([_speech(before, seed), quiet, _speech(after, seed + 1)])
     return wave, (int(before * FPS), int((before + pause) * FPS))
 
 
@@ -64,6 +68,16 @@ def test_a_long_pause_does_not_hear_the_speech_around_it(model):
     assert inner.stop - inner.start >= 20
     np.testing.assert_array_equal(a[inner], b[inner])  # the pause is rendered from itself
     assert not np.allclose(a[:p0], b[:p0])  # while the speech differs
+
+
+def test_a_long_pause_is_rendered_as_silence_whatever_its_noise(model):
+    hiss, (p0, p1) = _with_pause(1)
+    hum, _ = _with_pause(1, hum=True)
+    assert silent_frames(frame_rms(hum, 200))[p0:p1].all()
+    a = model.synthesize(hiss, template_index=3)[0]
+    b = model.synthesize(hum, template_index=3)[0]
+    inner = slice(p0 + PAUSE_MARGIN + PAUSE_FADE, p1 - PAUSE_MARGIN - PAUSE_FADE)
+    np.testing.assert_array_equal(a[inner], b[inner])
 
 
 def test_pause_pass_changes_only_the_pause_and_fades_smoothly(model, monkeypatch):

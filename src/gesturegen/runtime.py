@@ -199,16 +199,18 @@ class Model:
         return out
 
     def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:
-        """Render each pause of LONG_PAUSE_S or more from its own audio alone, faded in and out
-        of the take over PAUSE_FADE frames, in place.
+        """Render each pause of LONG_PAUSE_S or more as silence on its own, faded in and out of
+        the take over PAUSE_FADE frames, in place.
 
         Models learn from short clips (4.27 s) whose pauses are under a second and whose
         quiet clips are silent throughout; in a window with speech around it, the middle of a
-        pause of seconds slowly opens the mouth (docs/results.md (l)). A pass over the silence
+        pause of seconds slowly opens the mouth (docs/results.md (m)). A pass over silence
         alone is a quiet clip's input, which gives a shut mouth and a calm body. The pass
-        hears the pause's own audio and nothing else (mirrored at its ends, like an input's);
-        the speech passes keep PAUSE_MARGIN frames at each end, where a mouth closes after
-        speech and opens before it."""
+        hears the runtime's digital silence (its dither), not the pause's own audio: after
+        the audio encoder's instance norms a noise's level is gone and only its kind is left,
+        and a telephone line's noise alone opened the mouth where the quiet clips' room tone
+        does not. The speech passes keep PAUSE_MARGIN frames at each end, where a mouth
+        closes after speech and opens before it."""
         cfg = self.config
         fps, sr = int(cfg.fps), cfg.sample_rate
         silent = np.zeros(len(out), dtype=bool)
@@ -220,9 +222,9 @@ class Model:
             if b - a < fade_in + fade_out + 1:
                 continue
             after = out[b - fade_out:b].copy()  # the take as it was, to fade back into
-            first = a * sr // fps
-            pause = wave[first:first + (b - a) * sr // fps + 1]  # covers frames [a, b)
-            crossfade_into(out, self._run_window(pause, 0, b - a, vector), a, a + fade_in)
+            silence = dither_digital_silence(np.zeros((b - a) * sr // fps + 1, np.float32),
+                                             in_place=True)
+            crossfade_into(out, self._run_window(silence, 0, b - a, vector), a, a + fade_in)
             if fade_out:
                 crossfade_into(out, after, b - fade_out, b)
 
