@@ -16,7 +16,7 @@ from gesturegen.config import ModelConfig, WindowConfig, bundle_hashes  # noqa: 
 from gesturegen.runtime import load_model  # noqa: E402
 from gesturegen.train import build_generator, runs  # noqa: E402
 from gesturegen.train import quantize  # noqa: E402
-from gesturegen.train.export import TRAINED_WINDOW_SECONDS  # noqa: E402
+from gesturegen.train.export import TRAINED_PAUSE_SECONDS, TRAINED_WINDOW_SECONDS  # noqa: E402
 
 TINY = Path(__file__).parent / "fixtures" / "tiny_bundle"
 DIM = 8
@@ -65,6 +65,7 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     assert cfg.training["wall_time_s"] == 12.5 and cfg.metrics["val_l1"] == 0.42
     assert max(cfg.export["parity"]["max_abs_diff"]) <= 1e-4
     assert cfg.window.seconds == TRAINED_WINDOW_SECONDS < WindowConfig().seconds
+    assert cfg.window.pause_seconds == TRAINED_PAUSE_SECONDS > WindowConfig().pause_seconds == 0
     assert "| training: steps | 20 |" in (out / "README.md").read_text()
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)

@@ -1,11 +1,12 @@
 """Long pauses: found from the frames' RMS, rendered from their own silence, faded in and out."""
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gesturegen import runtime
+from gesturegen.config import CONFIG_FILE, ModelConfig
 from gesturegen.frontend import frame_rms, silent_frames
 from gesturegen.runtime import PAUSE_FADE, PAUSE_MARGIN, load_model
 from gesturegen.windows import long_pauses
@@ -54,8 +55,14 @@ def test_long_pauses_keep_a_margin_next_to_sound_only():
 
 
 @pytest.fixture(scope="module")
-def model():
-    return load_model(TINY)
+def model(tmp_path_factory):
+    """The tiny bundle with window.pause_seconds 2.5, as our recipes export (its own: 0)."""
+    folder = tmp_path_factory.mktemp("paused") / "tiny"
+    shutil.copytree(TINY, folder)
+    cfg = ModelConfig.load(folder / CONFIG_FILE)
+    cfg.window.pause_seconds = 2.5  # train.export.TRAINED_PAUSE_SECONDS
+    cfg.save(folder / CONFIG_FILE)
+    return load_model(folder)
 
 
 def test_a_long_pause_does_not_hear_the_speech_around_it(model):
@@ -83,7 +90,7 @@ def test_a_long_pause_is_rendered_as_silence_whatever_its_noise(model):
 def test_pause_pass_changes_only_the_pause_and_fades_smoothly(model, monkeypatch):
     wave, (p0, p1) = _with_pause(1)
     with_pass = model.synthesize(wave, template_index=3)[0]
-    monkeypatch.setattr(runtime, "LONG_PAUSE_S", 1e9)  # no pause is long enough
+    monkeypatch.setattr(model.config.window, "pause_seconds", 0.0)  # the pass off
     without = model.synthesize(wave, template_index=3)[0]
     a, b = p0 + PAUSE_MARGIN, p1 - PAUSE_MARGIN
     np.testing.assert_array_equal(with_pass[:a], without[:a])
@@ -94,6 +101,16 @@ def test_pause_pass_changes_only_the_pause_and_fades_smoothly(model, monkeypatch
     diff = np.abs(with_pass[..., :2] - without[..., :2]).mean(axis=(1, 2))
     middle = diff[a + PAUSE_FADE:b - PAUSE_FADE].mean()
     assert diff[a] < 0.25 * middle and diff[b - 1] < 0.25 * middle
+
+
+def test_a_bundle_without_the_setting_renders_no_pause_pass():
+    plain = load_model(TINY)  # window.pause_seconds 0, as an imported paper checkpoint
+    assert plain.config.window.pause_seconds == 0
+    wave, (p0, p1) = _with_pause(1)
+    other, _ = _with_pause(7)
+    a = plain.synthesize(wave, template_index=3)[0]
+    b = plain.synthesize(other, template_index=3)[0]
+    assert not np.array_equal(a[p0 + 11:p1 - 11], b[p0 + 11:p1 - 11])  # the pause hears the speech
 
 
 def test_a_pause_at_the_end_runs_to_the_end(model):

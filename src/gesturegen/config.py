@@ -74,6 +74,9 @@ class WindowConfig:
     seconds: float = 30.0  # s per window: the reference demo's 24 s runs in one pass
     overlap: float = 2.0  # s shared by neighbours, cross-faded linearly
     min_frames: int = CLIP_FRAMES  # shorter audio is padded with silence to this many frames
+    # s: silence this long is rendered as silence on its own (runtime.Model._render_pauses);
+    # 0 = never, as the reference implementation, whose checkpoints never heard quiet clips
+    pause_seconds: float = 0.0
 
 
 @dataclass

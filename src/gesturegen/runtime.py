@@ -21,7 +21,6 @@ from gesturegen.windows import crossfade_into, long_pauses, plan_windows  # re-e
 
 DEFAULT_MODEL = "default"
 EDGE_FRAMES = 9  # frames of mirrored audio run past each end of the input, then cut (0.6 s)
-LONG_PAUSE_S = 2.5  # s of silence rendered from its own audio alone (Model._render_pauses)
 PAUSE_FADE = 8  # frames (0.53 s) over which a take moves into and out of such a pause
 PAUSE_MARGIN = 3  # frames (0.2 s) at each end of a pause left to the speech around it
 CONVERT_FRAMES = 4096  # frames converted to pixels at a time (about 9 MB of temporaries)
@@ -199,8 +198,8 @@ class Model:
         return out
 
     def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:
-        """Render each pause of LONG_PAUSE_S or more as silence on its own, faded in and out of
-        the take over PAUSE_FADE frames, in place.
+        """Render each pause of `window.pause_seconds` or more as silence on its own, faded in
+        and out of the take over PAUSE_FADE frames, in place (0 s: never, the default).
 
         Models learn from short clips (4.27 s) whose pauses are under a second and whose
         quiet clips are silent throughout; in a window with speech around it, the middle of a
@@ -212,11 +211,13 @@ class Model:
         does not. The speech passes keep PAUSE_MARGIN frames at each end, where a mouth
         closes after speech and opens before it."""
         cfg = self.config
+        if not cfg.window.pause_seconds > 0:
+            return
         fps, sr = int(cfg.fps), cfg.sample_rate
         silent = np.zeros(len(out), dtype=bool)
         rms = frame_rms(wave, len(out), fps, sr)
         silent[:len(rms)] = silent_frames(rms)
-        for a, b in long_pauses(silent, int(round(LONG_PAUSE_S * fps)), PAUSE_MARGIN):
+        for a, b in long_pauses(silent, int(round(cfg.window.pause_seconds * fps)), PAUSE_MARGIN):
             fade_in = 0 if a == 0 else PAUSE_FADE
             fade_out = 0 if b == len(out) else PAUSE_FADE
             if b - a < fade_in + fade_out + 1:

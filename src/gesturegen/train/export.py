@@ -41,6 +41,9 @@ MIN_GRAPH_FRAMES = 64
 # a window of mostly quiet audio normalised on its own opens the mouth in pauses (lips shut
 # in 59 % of silent frames at 4.27 s, 84 % at 12 s, 80 % at 30 s): docs/results.md (j).
 TRAINED_WINDOW_SECONDS = 12.0
+# Our recipes train on quiet clips, which teach a shut mouth on silence alone; a bundle of
+# theirs renders pauses this long as silence (docs/results.md (m)).
+TRAINED_PAUSE_SECONDS = 2.5
 
 log = logging.getLogger("gesturegen.export")
 
@@ -300,7 +303,8 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
                     f"{training.get('num_train_clips')} clips, {training.get('steps')} steps"
                     + (f" after {training['init'].get('steps')} steps of run "
                        f"{training['init']['run']}" if "init" in training else ""),
-        window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS), training=training, metrics=metrics)
+        window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS, pause_seconds=TRAINED_PAUSE_SECONDS),
+        training=training, metrics=metrics)
 
 
 def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bool = False,
