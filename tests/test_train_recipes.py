@@ -155,6 +155,33 @@ def test_coupling_loss_asks_for_independent_hands_at_any_amount_of_motion():
     assert torch.isfinite(pred.grad).all() and float(pred.grad.abs().sum()) > 0
 
 
+def test_speed_loss_compares_speed_distributions_not_timing():
+    from gesturegen import skeleton
+    from gesturegen.train.recipes import _smooth_time, energy_l1, speed_l1
+
+    t = torch.arange(64, dtype=torch.float32)
+    torch.manual_seed(0)
+    truth = torch.cumsum(torch.randn(1, 64, 2, 121), dim=1)  # a random walk: uneven speeds
+    backwards = truth.flip(1)  # the same speeds in the other order (the smoothing is symmetric)
+    assert float(speed_l1(backwards, truth)) < 1e-5 < float((backwards - truth).abs().mean())
+    still = torch.zeros_like(truth)
+    keep = torch.ones(121, dtype=torch.bool)
+    keep[skeleton.MOUTH_121] = False
+    smooth = _smooth_time(truth[..., keep])
+    speeds = (smooth[:, 1:] - smooth[:, :-1]).abs()
+    assert float(speed_l1(still, truth)) == pytest.approx(float(speeds.mean()), rel=1e-5)
+    # steady motion at the truth's mean speed meets energy's speed term but not this one:
+    # bursts of strokes and holds against a constant drift of the same mean speed
+    bursts = (torch.sin(2 * math.pi * t / 16).clamp(min=0) ** 4)[None, :, None, None]
+    strokes = torch.cumsum(bursts, dim=1).expand(1, 64, 2, 121)
+    drift = t[None, :, None, None].expand(1, 64, 2, 121) * float(bursts.mean())
+    assert float(speed_l1(drift, strokes)) > 0.2 * float(speed_l1(torch.zeros_like(drift), strokes))
+    pred = (0.1 * truth).requires_grad_(True)  # too slow: the loss asks for more speed
+    speed_l1(pred, truth).backward()
+    step = pred.detach() - 0.1 * pred.grad / pred.grad.abs().max()
+    assert float(speed_l1(step, truth)) < float(speed_l1(pred.detach(), truth))
+
+
 def test_energy_loss_leaves_the_lips_to_the_speech():
     from gesturegen import skeleton
     from gesturegen.train.recipes import energy_l1

@@ -55,6 +55,23 @@ def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return spread + speed
 
 
+def speed_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 between each clip's sorted speeds and the ground truth's, per coordinate of every
+    point but the lips, on trajectories smoothed as energy_l1's: the 1-Wasserstein distance
+    between the two distributions of |frame difference| over the clip.
+
+    Not in the paper: blind to timing like energy_l1, whose speed term is this distribution's
+    mean; this one also asks for the fast frames (a stroke's peak), which a model that meets
+    the mean speed with steady slow motion misses (gesturegen's `--speed-loss`, off by
+    default)."""
+    keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
+    keep[skeleton.MOUTH_121] = False
+    pred, poses = _smooth_time(pred[..., keep]), _smooth_time(poses[..., keep])
+    fast_p = (pred[:, 1:] - pred[:, :-1]).abs().sort(dim=1).values
+    fast_g = (poses[:, 1:] - poses[:, :-1]).abs().sort(dim=1).values
+    return F.l1_loss(fast_p, fast_g)
+
+
 def _smooth_time(x: torch.Tensor) -> torch.Tensor:
     """(B, F, C, P) -> (B, F - 4, C, P): each trajectory filtered by ENERGY_SMOOTHING (valid
     part only, so no edge is padded)."""
@@ -120,14 +137,15 @@ class GeneratorNet(nn.Module):
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
                  lambda_energy: float = 0.0, lambda_coupling: float = 0.0,
-                 template_noise: float = 0.0):
+                 template_noise: float = 0.0, lambda_speed: float = 0.0):
         super().__init__()
         self.model = generator
         self.template_noise = float(template_noise)
         # the optional terms beside the paper's L1: (loss name, weight, function), in order
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
-            ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1))
+            ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1),
+            ("speed", lambda_speed, speed_l1))
             if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
