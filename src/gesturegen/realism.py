@@ -27,13 +27,13 @@ k at frame t; the wrists are 4 (right) and 7 (left); v(t) = p(t+1) - p(t).
 
 Audio (16 kHz mono float): frame i's RMS is taken over its own samples
 [round(i sr / fps), round((i + 1) sr / fps)); a frame is silent when its RMS is below
-max(P95(RMS) x 10^(-30/20), 1e-3): 30 dB under the clip's loud level, or under -60 dBFS
-whatever the level (noise at 10-30 dB SNR is then not silence; ``frontend.silent_frames``). Beats: S = mean over the two
-wrists of mean over audio onsets a of exp(-d(a)^2 / (2 x 0.1^2)), d(a) the distance (s) to
-the wrist's nearest motion beat (a local minimum of its np.gradient speed over 3 frames each
-side, faster than 0.3 x its mean speed: ``metrics.motion_beats``' rule on the wrists alone);
-S_shift is the same score for the onsets shifted circularly by 200 offsets evenly spread over
-[0.5 s, duration - 0.5 s]. Onsets are ``metrics.audio_onsets``.
+max(P95(RMS) x 10^(-30/20), 1e-3) (``frontend.silent_frames``): 30 dB under the clip's loud
+level, or under -60 dBFS whatever the level (noise at 10-30 dB SNR is then not silence).
+Beats: S = mean over the two wrists of mean over audio onsets a of exp(-d(a)^2 / (2 x 0.1^2)),
+d(a) the distance (s) to the wrist's nearest motion beat (a local minimum of its np.gradient
+speed over 3 frames each side, faster than 0.3 x its mean speed: ``metrics.motion_beats``'
+rule on the wrists alone); S_shift is the same score for the onsets shifted circularly by 200
+offsets evenly spread over [0.5 s, duration - 0.5 s]. Onsets are ``metrics.audio_onsets``.
 """
 
 from __future__ import annotations

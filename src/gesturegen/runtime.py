@@ -17,7 +17,8 @@ from gesturegen.frontend import dither_digital_silence, frame_rms, pad_or_trim, 
 from gesturegen.registry import (bundled_models, find_models,  # noqa: F401
                                  model_search_path, resolve_model_dir)
 from gesturegen.sessions import cached_sha256, get_session
-from gesturegen.windows import crossfade_into, long_pauses, plan_windows  # re-exported: part of the API
+from gesturegen.windows import crossfade_into, plan_windows  # re-exported: part of the API
+from gesturegen.windows import long_pauses
 
 DEFAULT_MODEL = "default"
 EDGE_FRAMES = 9  # frames of mirrored audio run past each end of the input, then cut (0.6 s)
@@ -177,9 +178,15 @@ class Model:
                                int(round(cfg.window.overlap * fps)), align)
         if len(windows) == 1:
             out = self._run_window(wave, 0, total, vector)
-            self._render_pauses(wave, out, vector)
-            return out
-        out = np.empty((total, 2, cfg.num_landmarks), dtype=np.float32)
+        else:
+            out = self._run_windows(wave, windows, vector, progress)
+        self._render_pauses(wave, out, vector)
+        return out
+
+    def _run_windows(self, wave: np.ndarray, windows: list, vector, progress: bool) -> np.ndarray:
+        """The windows' passes, each cross-faded into the one before."""
+        total = windows[-1][1]
+        out = np.empty((total, 2, self.config.num_landmarks), dtype=np.float32)
         bar = None
         if progress:
             from tqdm import tqdm  # lazily: only a shown progress bar needs it
@@ -194,7 +201,6 @@ class Model:
                 bar.update(1)
         if bar is not None:
             bar.close()
-        self._render_pauses(wave, out, vector)
         return out
 
     def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:

@@ -46,9 +46,7 @@ def energy_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     motion that an L1 on poses averages away on one-to-many data (gesturegen's
     `--energy-loss`, off by default). The lips are left out: the speech times them, so the
     L1 (and `--mouth-loss`) can, and a timing-blind term only asks them to move in pauses."""
-    keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
-    keep[skeleton.MOUTH_121] = False
-    pred, poses = _smooth_time(pred[..., keep]), _smooth_time(poses[..., keep])
+    pred, poses = _smoothed_without_lips(pred, poses)
     spread = F.l1_loss(pred.std(dim=1), poses.std(dim=1))
     speed = F.l1_loss((pred[:, 1:] - pred[:, :-1]).abs().mean(dim=1),
                       (poses[:, 1:] - poses[:, :-1]).abs().mean(dim=1))
@@ -64,12 +62,18 @@ def speed_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     mean; this one also asks for the fast frames (a stroke's peak), which a model that meets
     the mean speed with steady slow motion misses (gesturegen's `--speed-loss`, off by
     default)."""
-    keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
-    keep[skeleton.MOUTH_121] = False
-    pred, poses = _smooth_time(pred[..., keep]), _smooth_time(poses[..., keep])
+    pred, poses = _smoothed_without_lips(pred, poses)
     fast_p = (pred[:, 1:] - pred[:, :-1]).abs().sort(dim=1).values
     fast_g = (poses[:, 1:] - poses[:, :-1]).abs().sort(dim=1).values
     return F.l1_loss(fast_p, fast_g)
+
+
+def _smoothed_without_lips(pred: torch.Tensor, poses: torch.Tensor) -> tuple:
+    """The trajectories the timing-blind losses compare: every point but the lips, smoothed
+    over time (_smooth_time)."""
+    keep = torch.ones(pred.shape[-1], dtype=torch.bool, device=pred.device)
+    keep[skeleton.MOUTH_121] = False
+    return _smooth_time(pred[..., keep]), _smooth_time(poses[..., keep])
 
 
 def _smooth_time(x: torch.Tensor) -> torch.Tensor:
