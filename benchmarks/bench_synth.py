@@ -135,8 +135,20 @@ def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
     return rows
 
 
+def compile_package() -> None:
+    """Byte-compile gesturegen where it is imported from, as `pip install` does: an editable
+    checkout run with PYTHONDONTWRITEBYTECODE would otherwise compile its sources at every
+    cold start (about 60 ms on 2 cores), a cost no installed copy pays."""
+    import compileall
+
+    import gesturegen
+
+    compileall.compile_dir(Path(gesturegen.__file__).parent, quiet=1)
+
+
 def cold_all(cmds: dict, repeat: int) -> dict:
     """Median wall time of each command, run interleaved so load drifts hit all alike."""
+    compile_package()
     times = {k: [] for k in cmds}
     for _ in range(repeat):
         for k, cmd in cmds.items():

@@ -1,13 +1,15 @@
 """Long pauses: found from the frames' RMS, rendered from their own silence, faded in and out."""
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gesturegen.config import CONFIG_FILE, ModelConfig
-from gesturegen.frontend import frame_rms, silent_frames
+from gesturegen.frontend import _percentile, frame_rms, silent_frames
 from gesturegen.runtime import PAUSE_FADE, PAUSE_MARGIN, load_model
 from gesturegen.windows import long_pauses
 
@@ -39,6 +41,16 @@ def test_silent_frames_follow_the_loud_level_and_the_floor():
     quiet = np.array([0.002, 0.002, 0.0009, 0.0001])  # a quiet input: the -60 dBFS floor rules
     assert silent_frames(quiet).tolist() == [False, False, True, True]
     assert silent_frames(np.full(4, np.nan)).tolist() == [False] * 4
+
+
+def test_the_loud_level_is_numpys_percentile():
+    """The partition-based P95 (which spares a cold start numpy.ma) is np.percentile's."""
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 20, 21, 1001):
+        for scale in (1e-6, 1.0, 1e3):
+            x = rng.random(n) * scale
+            assert _percentile(x, 95.0) == pytest.approx(np.percentile(x, 95), rel=1e-12)
+            assert _percentile(x, 0.0) == x.min() and _percentile(x, 100.0) == x.max()
 
 
 def test_long_pauses_keep_a_margin_next_to_sound_only():
@@ -117,3 +129,26 @@ def test_a_pause_at_the_end_runs_to_the_end(model):
     wave, _ = _with_pause(1, after=0.0)
     kp = model.synthesize(wave, template_index=3)[0]
     assert kp.shape[0] == len(wave) * FPS // SR and np.all(np.isfinite(kp))
+
+
+def test_a_cold_synth_of_16khz_speech_skips_the_heavy_imports(model, tmp_path):
+    """The cold start pays for no module it does not use: numpy.ma (np.percentile's first
+    call imports it) and soxr (only a rate other than 16 kHz needs it)."""
+    import soundfile as sf
+
+    wave, _ = _with_pause(3)
+    sf.write(tmp_path / "a.wav", wave, SR)
+    code = f"""
+import sys
+from gesturegen.cli import main
+try:
+    main(["-q", "synth", {str(tmp_path / 'a.wav')!r}, "--model", {str(model.folder)!r},
+          "-o", {str(tmp_path / 'a.json')!r}])
+except SystemExit as e:
+    assert not e.code, e.code
+print(sorted(m for m in ("numpy.ma", "soxr") if m in sys.modules))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+    assert (tmp_path / "a.json").stat().st_size > 0

@@ -169,8 +169,6 @@ def _check_path(path: str) -> None:
 
 def _to_mono_16k(data: np.ndarray, sr: int, name: str) -> np.ndarray:
     """(frames, channels) at sr -> validated 16 kHz mono float32 (soxr HQ)."""
-    import soxr  # lazily: `import gesturegen` and --help stay light
-
     if data.size == 0:
         raise ValueError(f"{name}: audio file holds no samples")
     check_duration(data.shape[0], sr, name)  # before resampling multiplies it
@@ -183,6 +181,8 @@ def _to_mono_16k(data: np.ndarray, sr: int, name: str) -> np.ndarray:
             f"(1/{FPS} s){truncation_note(name)}; give a longer file")
     mono = data.mean(axis=1, dtype=np.float32) if data.shape[1] > 1 else data[:, 0]
     if sr != SAMPLE_RATE:
+        import soxr  # only where needed: 16 kHz input (the common case) never pays its import
+
         mono = soxr.resample(mono, sr, SAMPLE_RATE, quality="HQ")
     return validate_wave(mono, name)
 

@@ -55,7 +55,18 @@ def silent_frames(rms: np.ndarray) -> np.ndarray:
     finite = rms[np.isfinite(rms)]
     if finite.size == 0:
         return np.zeros(rms.shape, dtype=bool)
-    return rms < max(np.percentile(finite, 95) * 10.0 ** (-SILENCE_DB / 20.0), SILENCE_FLOOR)
+    loud = _percentile(finite, 95.0)
+    return rms < max(loud * 10.0 ** (-SILENCE_DB / 20.0), SILENCE_FLOOR)
+
+
+def _percentile(x: np.ndarray, q: float) -> float:
+    """np.percentile(x, q) of a non-empty 1-D array (its default linear method), by partition:
+X
+    pos = (x.size - 1) * q / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    part = np.partition(x, (lo, hi))
+    return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
 
 
 def check_mono(audio) -> np.ndarray:
