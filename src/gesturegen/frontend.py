@@ -61,7 +61,7 @@ def silent_frames(rms: np.ndarray) -> np.ndarray:
 
 def _percentile(x: np.ndarray, q: float) -> float:
     """np.percentile(x, q) of a non-empty 1-D array (its default linear method), by partition:
-X
+    numpy's own imports numpy.ma on its first call, about 20 ms of a cold synth on 2 cores."""
     pos = (x.size - 1) * q / 100.0
     lo = int(np.floor(pos))
     hi = min(lo + 1, x.size - 1)
