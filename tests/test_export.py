@@ -54,6 +54,14 @@ def _run(tmp_path, recipe="sdt-bp", kind="bp", model_kind="generator") -> Path:
     return run
 
 
+def test_the_parity_limit_scales_with_the_poses_never_below_the_tolerance():
+    from gesturegen.train.onnx_check import PARITY_TOL, parity_limit
+
+    assert parity_limit({"max_abs_diff": [1e-5], "max_abs_ref": [0.2, 0.5]}) == PARITY_TOL
+    assert parity_limit({"max_abs_diff": [1e-5], "max_abs_ref": [0.2, 4.0]}) == 4 * PARITY_TOL
+    assert parity_limit({"max_abs_diff": [1e-5]}) == PARITY_TOL  # a report from before
+
+
 def test_export_run_matches_torch_for_any_length(tmp_path):
     run = _run(tmp_path)
     out = tmp_path / "bundle"
@@ -63,7 +71,8 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     assert cfg.name == "t" and cfg.template_kind == "bp" and cfg.num_templates == 6
     assert cfg.scale_factor == 1.1 and cfg.training["steps"] == 20
     assert cfg.training["wall_time_s"] == 12.5 and cfg.metrics["val_l1"] == 0.42
-    assert max(cfg.export["parity"]["max_abs_diff"]) <= 1e-4
+    parity = cfg.export["parity"]
+    assert max(parity["max_abs_diff"]) <= 1e-4 and len(parity["max_abs_ref"]) == 3
     assert cfg.window.seconds == TRAINED_WINDOW_SECONDS < WindowConfig().seconds
     assert cfg.window.pause_seconds == TRAINED_PAUSE_SECONDS > WindowConfig().pause_seconds == 0
     assert "| training: steps | 20 |" in (out / "README.md").read_text()

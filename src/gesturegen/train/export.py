@@ -26,7 +26,8 @@ from gesturegen.sessions import cached_sha256, session_options, write_optimized
 from gesturegen.skeleton import to_global
 from gesturegen.train.flow_export import write_flow_graphs
 from gesturegen.train.onnx_check import (EXPORT_FRAMES, OPSET, PARITY_TOL, example_mel,
-                                         onnx_export, onnx_export_traced, parity, vae_parity)
+                                         onnx_export, onnx_export_traced, parity, parity_limit,
+                                         vae_parity)
 from gesturegen.train.quantize import quantize_in_place
 from gesturegen.train.runs import load_run, read_config, read_metrics
 
@@ -176,11 +177,11 @@ def _generator_graph(tmp: Path, generator, check: bool) -> dict:
     if check:
         p = parity(generator, gen_path)
         report["parity"] = p
-        worst = max(p["max_abs_diff"])
+        worst, limit = max(p["max_abs_diff"]), parity_limit(p)
         log.info("parity torch vs onnxruntime (fp32): max abs diff %.2e", worst)
-        if worst > PARITY_TOL:
+        if worst > limit:
             raise RuntimeError(f"export parity check failed: onnxruntime differs from torch by "
-                               f"{worst:.2e} > {PARITY_TOL:g} (normalized poses)")
+                               f"{worst:.2e} > {limit:.2e} (normalized poses)")
     return report
 
 

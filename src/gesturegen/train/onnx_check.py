@@ -19,7 +19,10 @@ from gesturegen.config import DECODER_FILE, ENCODER_FILE
 from gesturegen.sessions import open_session, session_options
 
 OPSET = 18
-PARITY_TOL = 1e-4  # max abs difference of normalized poses, fp32 onnxruntime vs torch
+# Max abs difference of normalized poses, fp32 onnxruntime vs torch, per unit of the largest
+# pose value (at least 1): float32 rounding through the network grows with its outputs, and a
+# fixed bound refused sound exports of trained models whose poses reach a few units.
+PARITY_TOL = 1e-4
 PARITY_SECONDS = (4.3, 9.71, 24.0)  # s of random audio; 9.71 s is not a multiple of 160 samples
 EXPORT_FRAMES = 64  # frames of the example input the graph is traced with
 def example_mel(frames: int = EXPORT_FRAMES, seed: int = 0) -> torch.Tensor:
@@ -100,7 +103,7 @@ def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> d
     """Run torch and onnxruntime on random audio of each length; max abs diff per length."""
     sess = session(onnx_path)
     dim = int(getattr(generator, "template_dim", 0))
-    out = {"seconds": list(seconds), "max_abs_diff": [], "frames": []}
+    out = {"seconds": list(seconds), "max_abs_diff": [], "max_abs_ref": [], "frames": []}
     for i, s in enumerate(seconds):
         feeds = random_feeds(s, dim, seed + i)
         got = sess.run(["poses"], feeds)[0]
@@ -112,8 +115,15 @@ def parity(generator: nn.Module, onnx_path, seconds=PARITY_SECONDS, seed=0) -> d
             raise RuntimeError(f"{onnx_path}: onnxruntime gives shape {got.shape}, torch "
                                f"{ref.shape} for {s} s of audio")
         out["max_abs_diff"].append(float(np.abs(got - ref).max()))
+        out["max_abs_ref"].append(float(np.abs(ref).max()))
         out["frames"].append(int(got.shape[1]))
     return out
+
+
+def parity_limit(report: dict) -> float:
+    """The largest max abs difference `parity`'s report may show: PARITY_TOL per unit of the
+    largest reference pose value, and never less than PARITY_TOL."""
+    return PARITY_TOL * max([1.0, *report.get("max_abs_ref", [])])
 
 
 def vae_parity(vae: nn.Module, folder, seed=0, encoder_file: str = ENCODER_FILE) -> float:
