@@ -148,7 +148,6 @@ def compile_package() -> None:
 
 def cold_all(cmds: dict, repeat: int) -> dict:
     """Median wall time of each command, run interleaved so load drifts hit all alike."""
-    compile_package()
     times = {k: [] for k in cmds}
     for _ in range(repeat):
         for k, cmd in cmds.items():
@@ -262,6 +261,7 @@ def main(argv=None) -> None:
             "mp4_default": synth + [str(w / "od.mp4")]}
     if not a.skip_demo:
         cmds.update(demo_kp=demo + [str(w / "demo.npz")], demo_mp4=demo + [str(w / "demo.mp4")])
+    compile_package()  # once, before every cold run (the batch row's too)
     cold = {"demo_kp": float("nan"), "demo_mp4": float("nan"), **cold_all(cmds, a.repeat)}
     fps = render_fps(a.repeat)
     print(f"\nbenchmarks/bench_synth.py on {os.cpu_count()} cores, torch {torch.__version__}, "

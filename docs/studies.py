@@ -59,8 +59,10 @@ def export(args):
     """`gesturegen export` in-process, with the parity limit relaxed: some of these short
     tiny runs differ from onnxruntime by ~1.2e-4 in normalized poses (about 1e-3 px)."""
     from gesturegen.train import export as ex
+    from gesturegen.train import onnx_check
 
-    ex.PARITY_TOL = PARITY_TOL
+    # the generator's limit is onnx_check.parity_limit's (read there); the VAE's is export's
+    ex.PARITY_TOL = onnx_check.PARITY_TOL = PARITY_TOL
     for name in RUNS:
         if name in ("vae", "frame-bp") or name not in args.runs:  # no generator: no bundle
             continue
