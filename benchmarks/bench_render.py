@@ -1,5 +1,6 @@
 """MP4 rendering, side by side in one run: the sequential route against the pipelined one,
-and libx264 settings (speed against file size and Y PSNR against the drawn frames).
+libx264 settings (speed against file size and Y PSNR against the drawn frames), and ffmpeg's
+AAC coders (speed against the decoded soundtrack's SNR). The soundtrack is recorded speech.
 
     python benchmarks/bench_render.py [--frames 300] [--repeat 5]
 
@@ -15,12 +16,16 @@ import statistics
 import subprocess
 import tempfile
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 from bench_core import FPS, SIZE, moving_skeleton
 
-from gesturegen import encode, render
+from gesturegen import audio, encode, render
+
+SPEECH = Path(__file__).resolve().parents[1] / "examples" / "real_speech" / "librivox_austen.flac"
+AAC_CODERS = ("twoloop", "fast")  # ffmpeg's default coder, then the route's
 
 # (preset, rate control); the first row is the comparison, the route's own setting is marked
 SETTINGS = [("ultrafast", "-crf 23"), ("ultrafast", "-qp 23"), ("ultrafast", "-qp 26"),
@@ -58,6 +63,15 @@ def draw_only(kp, out, wav):
     frames = [drawer.new_frame() for _ in range(encode.IN_FLIGHT)]
     for i, pose in enumerate(kp):
         drawer.draw(frames[i % len(frames)], pose)
+
+
+def audio_snr(mp4: str, wave: np.ndarray) -> float:
+    """SNR (dB) of the MP4's decoded soundtrack against the wave it was made from."""
+    raw = subprocess.run([render.ffmpeg_exe(), "-v", "error", "-i", mp4, "-vn", "-f", "f32le",
+                          "-ac", "1", "-ar", "16000", "-"], check=True, capture_output=True).stdout
+    got = np.frombuffer(raw, np.float32)
+    n = min(len(got), len(wave))
+    return float(10 * np.log10(np.sum(wave[:n] ** 2) / np.sum((got[:n] - wave[:n]) ** 2)))
 
 
 def median(fn, repeat, *args) -> float:
@@ -101,9 +115,11 @@ def main(argv=None):
 
     with tempfile.TemporaryDirectory() as tmp:
         wav = os.path.join(tmp, "a.wav")
-        soundfile.write(wav, np.zeros(int(a.frames / FPS * 16000), np.float32), 16000)
+        wave = audio.load_audio(SPEECH)[:int(a.frames / FPS * 16000)]
+        soundfile.write(wav, wave, 16000, subtype="FLOAT")
         out = os.path.join(tmp, "o.mp4")
-        print(f"{a.frames} frames 1280x720 + AAC, median of {a.repeat}, {os.cpu_count()} CPUs")
+        print(f"{a.frames} frames 1280x720 + AAC of speech, median of {a.repeat}, "
+              f"{os.cpu_count()} CPUs")
         print("| route | frames/s | vs sequential |\n|---|---|---|")
         t_seq = median(sequential, a.repeat, kp, out, wav)
         t_pipe = median(pipelined, a.repeat, kp, out, wav)
@@ -131,6 +147,20 @@ def main(argv=None):
         for name, t, kb, psnr, ours in rows:
             print(f"| {name}{' (the route)' if ours else ''} | {a.frames / t:.0f} | {kb:.0f} | "
                   f"{psnr:.1f} | {rows[0][1] / t:.2f}x |")
+        print("\n| AAC coder (128 kb/s) | frames/s | soundtrack SNR dB | vs first |\n"
+              "|---|---|---|---|")
+        base, rows = list(render.AAC_ARGS), []
+        at = base.index("-aac_coder") + 1
+        try:
+            for coder in AAC_CODERS:
+                render.AAC_ARGS[at] = coder
+                t = median(pipelined, a.repeat, kp, out, wav)
+                rows.append((coder, t, audio_snr(out, wave), coder == base[at]))
+        finally:
+            render.AAC_ARGS[:] = base
+        for name, t, snr, ours in rows:
+            print(f"| {name}{' (the route)' if ours else ''} | {a.frames / t:.0f} | {snr:.1f} | "
+                  f"{rows[0][1] / t:.2f}x |")
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -191,3 +192,24 @@ def test_bad_keypoints_shape():
         render.render_video(np.zeros((4, 121, 3)), "never.mp4")
     with pytest.raises(ValueError, match="empty"):
         render.render_video(np.zeros((0, 137, 3)), "never.mp4")
+
+
+def test_the_soundtrack_decodes_back_to_the_speech_it_was_given(tmp_path):
+    """The MP4's AAC track, decoded, stays within 30 dB SNR of the recorded speech it was made
+    from (the route's coder gives about 43 dB), in time: no lag, no lost samples."""
+    from gesturegen.audio import load_audio
+
+    wave = load_audio(Path(__file__).parents[1] / "examples" / "real_speech" /
+                      "arctic_slt_a0009.flac")
+    frames = int(len(wave) / SR * FPS)
+    out = render.render_video(moving_pose(frames), tmp_path / "a.mp4", audio=wave,
+                              size=(W, H), canvas=(W, H))
+    raw = subprocess.run([render.ffmpeg_exe(), "-v", "error", "-i", str(out), "-vn", "-f",
+                          "f32le", "-ac", "1", "-ar", str(SR), "-"], capture_output=True,
+                         check=True).stdout
+    got = np.frombuffer(raw, np.float32)
+    n = frames * SR // int(FPS)
+    assert len(got) == pytest.approx(n, abs=SR // 100)
+    ref, got = wave[:n], np.pad(got, (0, max(0, n - len(got))))[:n]
+    snr = 10 * np.log10(np.sum(ref ** 2) / np.sum((got - ref) ** 2))
+    assert snr > 30.0

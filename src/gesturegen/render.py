@@ -37,7 +37,10 @@ X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p"]
 STILL_RATE = ["-qp", "26"]
 VIDEO_RATE = ["-crf", "23"]
 AUDIO_BLOCK = 1 << 20  # samples (65 s at 16 kHz) written to the soundtrack at a time
-AAC_ARGS = ["-c:a", "aac", "-b:a", "128k"]
+# ffmpeg's AAC "fast" coder instead of its default "twoloop" (benchmarks/bench_render.py, 10.8 s
+# of recorded speech): a fifth of the encoding time (0.03 against 0.17 s over ffmpeg's start),
+# and no less faithful at 128 kb/s (43 against 39 dB SNR of the decoded speech).
+AAC_ARGS = ["-c:a", "aac", "-aac_coder", "fast", "-b:a", "128k"]
 
 
 class _Painter:
