@@ -88,3 +88,70 @@ def test_ffmpeg_that_stops_reading_is_an_error_and_leaves_no_file(tmp_path, monk
     with pytest.raises(RuntimeError, match="ffmpeg failed"):
         render.render_video(moving_pose(400), tmp_path / "x.mp4", size=(W, H), canvas=(W, H))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_video_started_ahead_leaves_nothing_when_its_block_fails(tmp_path):
+    """video_writer starts ffmpeg on entry; an error before or in the write, a wrong frame
+    count, or no write at all leaves no file beside the target and no ffmpeg running."""
+    kp = moving_pose(20)
+    target = tmp_path / "x.mp4"
+
+    def started():
+        return render.video_writer(target, 20, FPS, np.zeros(16000, np.float32), (W, H),
+                                   canvas=(W, H))
+
+    with pytest.raises(KeyboardInterrupt), started():
+        raise KeyboardInterrupt  # e.g. Ctrl-C while the model runs
+    with pytest.raises(ValueError, match="takes 20 frames once, got 19"), started() as write:
+        write(kp[:19])
+    with pytest.raises(ValueError, match="no keypoints were written"), started():
+        pass
+    with pytest.raises(ValueError, match="again"), started() as write:
+        write(kp)
+        write(kp)
+    assert list(tmp_path.iterdir()) == []
+    assert not _processes_naming(str(tmp_path))  # no ffmpeg left writing there
+
+
+def _processes_naming(text: str) -> list:
+    """Command lines of running processes that contain `text` (Linux /proc; else none)."""
+    from pathlib import Path
+
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            args = cmdline.read_bytes().decode("utf-8", "replace")
+        except OSError:  # the process ended meanwhile
+            continue
+        if text in args:
+            found.append(args.replace("\0", " "))
+    return found
+
+
+def test_synth_to_mp4_draws_what_render_draws_from_its_keypoints(tmp_path):
+    """`synth -o x.mp4` starts the video before the model runs; it must be the video that
+    `render` makes of the same take's keypoints, frame for frame, with the audio's length."""
+    from pathlib import Path
+
+    import soundfile as sf
+    from click.testing import CliRunner
+
+    from gesturegen.cli import main
+
+    tiny = str(Path(__file__).parent / "fixtures" / "tiny_bundle")
+    wav = tmp_path / "s.wav"
+    rng = np.random.default_rng(0)
+    sf.write(wav, (0.1 * rng.standard_normal(int(2.3 * 16000))).astype(np.float32), 16000)
+    run = CliRunner().invoke
+    for out in ("a.mp4", "a.npz"):  # NPZ keeps the float32 points exactly
+        res = run(main, ["-q", "synth", str(wav), "-o", str(tmp_path / out), "--model", tiny,
+                         "--size", f"{W}x{H}"])
+        assert res.exit_code == 0, res.output
+    res = run(main, ["-q", "render", str(tmp_path / "a.npz"), "-o", str(tmp_path / "b.mp4"),
+                     "--audio", str(wav)])
+    assert res.exit_code == 0, res.output
+    a, b = decode_all(tmp_path / "a.mp4"), decode_all(tmp_path / "b.mp4")
+    assert len(a) == len(b) == 34  # 2.3 s at 15 fps
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 2
+    info = render.probe(tmp_path / "a.mp4")
+    assert info["audio_duration"] == pytest.approx(34 / FPS, abs=0.07)
