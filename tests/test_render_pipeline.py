@@ -90,47 +90,9 @@ def test_ffmpeg_that_stops_reading_is_an_error_and_leaves_no_file(tmp_path, monk
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_video_started_ahead_leaves_nothing_when_its_block_fails(tmp_path):
-    """video_writer starts ffmpeg on entry; an error before or in the write, a wrong frame
-    count, or no write at all leaves no file beside the target and no ffmpeg running."""
-    kp = moving_pose(20)
-    target = tmp_path / "x.mp4"
-
-    def started():
-        return render.video_writer(target, 20, FPS, np.zeros(16000, np.float32), (W, H),
-                                   canvas=(W, H))
-
-    with pytest.raises(KeyboardInterrupt), started():
-        raise KeyboardInterrupt  # e.g. Ctrl-C while the model runs
-    with pytest.raises(ValueError, match="takes 20 frames once, got 19"), started() as write:
-        write(kp[:19])
-    with pytest.raises(ValueError, match="no keypoints were written"), started():
-        pass
-    with pytest.raises(ValueError, match="again"), started() as write:
-        write(kp)
-        write(kp)
-    assert list(tmp_path.iterdir()) == []
-    assert not _processes_naming(str(tmp_path))  # no ffmpeg left writing there
-
-
-def _processes_naming(text: str) -> list:
-    """Command lines of running processes that contain `text` (Linux /proc; else none)."""
-    from pathlib import Path
-
-    found = []
-    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
-        try:
-            args = cmdline.read_bytes().decode("utf-8", "replace")
-        except OSError:  # the process ended meanwhile
-            continue
-        if text in args:
-            found.append(args.replace("\0", " "))
-    return found
-
-
 def test_synth_to_mp4_draws_what_render_draws_from_its_keypoints(tmp_path):
-    """`synth -o x.mp4` starts the video before the model runs; it must be the video that
-    `render` makes of the same take's keypoints, frame for frame, with the audio's length."""
+    """`synth -o x.mp4` must be the video that `render` makes of the same take's keypoints,
+    frame for frame, with the audio's length."""
     from pathlib import Path
 
     import soundfile as sf

@@ -128,34 +128,18 @@ def _write_all(pipe, full: queue.Queue, free: queue.Queue, failed: list) -> None
         free.put(frame)
 
 
-class Encoder:
-    """One ffmpeg process reading raw I420 frames on stdin. It may be started before its
-    frames exist: its start-up (about 0.1 s) then overlaps the work that makes them."""
+def encode(cmd: list, kp, drawer: Drawer, progress: bool, label: str) -> None:
+    """Run ffmpeg `cmd` reading raw I420 frames on stdin, one per pose in `kp`; the poses are
+    drawn on this thread while a writer thread feeds the pipe."""
+    from tqdm import tqdm  # lazily: only a shown progress bar needs it
 
-    def __init__(self, cmd: list):
-        self.err = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=self.err,
-                                     stdout=subprocess.DEVNULL)
-        grow_pipe(self.proc.stdin)
-
-    def abort(self) -> None:
-        """Stop ffmpeg unfinished (what it wrote is the caller's to remove)."""
-        self.proc.kill()
-        self.proc.wait()
-        for f in (self.proc.stdin, self.err):
-            try:
-                f.close()
-            except (BrokenPipeError, OSError):
-                pass
-
-    def feed(self, kp, drawer: Drawer, progress: bool, label: str) -> None:
-        """Draw one frame per pose in `kp` on this thread while a writer thread pipes them to
-        ffmpeg; then wait for ffmpeg to finish the file."""
-        from tqdm import tqdm  # lazily: only a shown progress bar needs it
-
-        proc, free, full, failed = self.proc, queue.Queue(), queue.Queue(), []
-        for _ in range(IN_FLIGHT):
-            free.put(drawer.new_frame())
+    free, full, failed = queue.Queue(), queue.Queue(), []
+    for _ in range(IN_FLIGHT):
+        free.put(drawer.new_frame())
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=err,
+                                stdout=subprocess.DEVNULL)
+        grow_pipe(proc.stdin)
         writer = threading.Thread(target=_write_all, args=(proc.stdin, full, free, failed),
                                   daemon=True)
         writer.start()
@@ -168,24 +152,17 @@ class Encoder:
                 drawer.draw(frame, pose)
                 full.put(frame)
         except BaseException:
-            proc.kill()  # first: the writer thread may be blocked on the pipe
+            proc.kill()
+            proc.wait()
+            raise
+        finally:
             full.put(None)
             writer.join()
-            self.abort()
-            raise
-        full.put(None)
-        writer.join()
-        try:
-            proc.stdin.close()
-        except (BrokenPipeError, OSError):
-            pass
+            try:
+                proc.stdin.close()
+            except (BrokenPipeError, OSError):
+                pass
         rc = proc.wait()
-        with self.err:
-            if rc != 0 or failed:  # exit 0 after refusing frames would be a short video
-                raise RuntimeError(f"ffmpeg failed (exit status {rc}, stopped reading "
-                                   f"frames: {bool(failed)}) writing {label}: {tail(self.err)}")
-
-
-def encode(cmd: list, kp, drawer: Drawer, progress: bool, label: str) -> None:
-    """Run ffmpeg `cmd` on one frame per pose in `kp` (Encoder, started now)."""
-    Encoder(cmd).feed(kp, drawer, progress, label)
+        if rc != 0 or failed:  # exit 0 after refusing frames would be a silently short video
+            raise RuntimeError(f"ffmpeg failed (exit status {rc}, stopped reading frames: "
+                               f"{bool(failed)}) writing {label}: {tail(err)}")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import subprocess
@@ -14,7 +13,7 @@ import numpy as np
 
 from gesturegen import skeleton
 from gesturegen.audio import SAMPLE_RATE, ffmpeg_exe, load_audio  # 16 kHz: waves given as arrays
-from gesturegen.encode import STDERR_TAIL, Drawer, Encoder, encode
+from gesturegen.encode import STDERR_TAIL, Drawer, encode
 from gesturegen.encode import tail as _tail
 from gesturegen.files import atomic_path
 
@@ -224,51 +223,23 @@ def render_video(keypoints, out_path, fps: float = 15.0, audio=None, size=DEFAUL
     Keypoints are in pixels of `canvas` (w, h) and are scaled when `size` differs.
     """
     kp = _video_keypoints(keypoints)
-    with video_writer(out_path, len(kp), fps, audio, size, background, progress,
-                      canvas=canvas) as write:
-        write(kp)
-    return Path(out_path)
-
-
-@contextlib.contextmanager
-def video_writer(out_path, num_frames: int, fps: float = 15.0, audio=None, size=DEFAULT_SIZE,
-                 background=None, progress: bool = False, *, canvas=DEFAULT_SIZE):
-    """render_video started before its keypoints exist: the soundtrack is written and ffmpeg
-    started on entry, so their start-up overlaps the caller's inference. Yields write(kp),
-    to call once with the (num_frames, 137, 3) keypoints; the MP4 appears, whole, on leaving
-    the block, and an error inside it (or no write) leaves none."""
     size = _check_size(size)
     if fps <= 0:
         raise ValueError(f"fps must be positive, got {fps}")
-    written = []
-
-    def write(keypoints) -> None:
-        kp = _video_keypoints(keypoints)
-        if len(kp) != num_frames or written:
-            raise ValueError(f"this video takes {num_frames} frames once, got {len(kp)}"
-                             f"{' again' if written else ''}")
-        written.append(True)
-        encoder.feed(fit_keypoints(kp, canvas, size), drawer, progress, tmp_out)
-
+    kp = fit_keypoints(kp, canvas, size)
+    out_path = Path(out_path)
     with tempfile.TemporaryDirectory(prefix="gesturegen-render-") as tmp_dir:
         wav = None
         if audio is not None:
             wav = os.path.join(tmp_dir, "audio.wav")
-            _write_soundtrack(wav, audio, round(num_frames / fps * SAMPLE_RATE))
+            _write_soundtrack(wav, audio, round(len(kp) / fps * SAMPLE_RATE))
         back = _Background(background, size, fps)
         try:
             with atomic_path(out_path) as tmp_out:
-                drawer = Drawer(_Painter(size[1]), back, size)
-                encoder = Encoder(_encoder_cmd(tmp_out, size, fps, wav, drawer.still))
-                try:
-                    yield write
-                    if not written:
-                        raise ValueError("no keypoints were written to the video")
-                except BaseException:
-                    encoder.abort()
-                    raise
+                _encode(kp, str(tmp_out), size, fps, wav, back, progress)
         finally:
             back.close()
+    return out_path
 
 
 def _encode(kp, tmp_out, size, fps, wav, back, progress):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 from pathlib import Path
@@ -165,37 +164,17 @@ def _synth_one(ctx, loaded, src: str, targets: list, seed, size, opts: dict,
     base = 0 if seed is None else seed
     for k, target in enumerate(targets):
         sample_seed = base + k if not any(v is not None for v in opts.values()) else None
+        keypoints, meta = loaded.synthesize(wave, seed=sample_seed, size=size,
+                                         progress=show_progress(ctx) and long_audio,
+                                         temperature=temperature, **opts)
+        meta["audio"]["file"] = name
         existed = target != "-" and Path(target).exists()
-        with _video_ahead(loaded, wave, target, size, show_progress(ctx)) as write_video:
-            keypoints, meta = loaded.synthesize(wave, seed=sample_seed, size=size,
-                                             progress=show_progress(ctx) and long_audio,
-                                             temperature=temperature, **opts)
-            meta["audio"]["file"] = name
-            if write_video is not None:
-                write_video(keypoints)
-            else:
-                try:
-                    gesturegen.save(target, keypoints, meta, audio=wave,
-                                    progress=show_progress(ctx))
-                except BrokenPipeError:  # `synth a.wav -o - | head`: the reader left; fine
-                    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-                    return
+        try:
+            gesturegen.save(target, keypoints, meta, audio=wave, progress=show_progress(ctx))
+        except BrokenPipeError:  # `synth a.wav -o - | head`: the reader left; that is fine
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return
         if not is_quiet(ctx):
             where = "standard output" if target == "-" else target
             verb = "replaced" if existed else "wrote"
             click.echo(f"{verb} {where} ({len(keypoints)} frames)", err=True)
-
-
-def _video_ahead(loaded, wave, target: str, size, progress: bool):
-    """For an MP4 target, its render.video_writer opened now, before the model runs, so
-    ffmpeg starts while the keypoints are made (gesturegen.save would draw the same video on
-    the same canvas); for any other target a context yielding None."""
-    if target == "-" or Path(target).suffix.lower() != ".mp4":
-        return contextlib.nullcontext()
-    from gesturegen import audio, render  # lazily, as above
-
-    cfg = loaded.config
-    canvas = tuple(size) if size is not None else tuple(cfg.canvas)
-    frames = audio.num_frames(len(wave), cfg.sample_rate, int(cfg.fps))
-    return render.video_writer(target, frames, float(cfg.fps), wave, canvas, progress=progress,
-                               canvas=canvas)
