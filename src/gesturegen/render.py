@@ -37,9 +37,9 @@ X264_ARGS = ["-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p"]
 STILL_RATE = ["-qp", "26"]
 VIDEO_RATE = ["-crf", "23"]
 AUDIO_BLOCK = 1 << 20  # samples (65 s at 16 kHz) written to the soundtrack at a time
-# ffmpeg's AAC "fast" coder instead of its default "twoloop" (benchmarks/bench_render.py, 10.8 s
-# of recorded speech): a fifth of the encoding time (0.03 against 0.17 s over ffmpeg's start),
-# and no less faithful at 128 kb/s (43 against 39 dB SNR of the decoded speech).
+# ffmpeg's AAC "fast" coder instead of its default "twoloop" (benchmarks/bench_render.py): 1.17x
+# the frames/s of a 720p video with 20 s of recorded speech, and no less faithful at 128 kb/s
+# (44 against 41 dB SNR of the decoded speech).
 AAC_ARGS = ["-c:a", "aac", "-aac_coder", "fast", "-b:a", "128k"]
 
 
