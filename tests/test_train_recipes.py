@@ -228,3 +228,23 @@ def test_template_noise_blurs_only_fixed_templates_by_their_spread():
                 TrainOptions(recipe="sdt-bp", data="d", out="o", lr=1e-4, template_noise=0.5)):
         with pytest.raises(ValueError, match="--template-noise"):
             check_options(bad)
+
+
+def test_lip_gap_loss_weighs_the_opening_not_where_the_mouth_is():
+    from gesturegen.train.recipes import INNER_LOWER_121, INNER_UPPER_121, lip_gap_l1, mouth_l1
+
+    torch.manual_seed(0)
+    truth = torch.randn(2, 16, 2, 121)
+    moved = truth.clone()
+    moved[..., 9 + 48:9 + 68] += 0.7  # the whole mouth shifted, its opening unchanged
+    assert float(lip_gap_l1(moved, truth)) < 1e-6 < float(mouth_l1(moved, truth))
+    opened = truth.clone()
+    opened[:, :, 1, INNER_LOWER_121] += 0.4  # the lower inner lip 0.4 lower in every frame
+    # only y changes, by 0.4, in 3 of the 2 x 3 (x, y) x pairs: mean 0.4 / 2
+    assert float(lip_gap_l1(opened, truth)) == pytest.approx(0.2, rel=1e-5)
+    assert sorted(INNER_UPPER_121 + INNER_LOWER_121) == list(range(9 + 61, 9 + 64)) + list(
+        range(9 + 65, 9 + 68))  # OpenPose face 61-63 and 65-67, the corners 60 and 64 left out
+    pred = opened.clone().requires_grad_(True)
+    lip_gap_l1(pred, truth).backward()  # the gradient closes the opening it added
+    assert float(pred.grad[:, :, 1, INNER_LOWER_121].sum()) > 0
+    assert float(pred.grad[:, :, 1, INNER_UPPER_121].sum()) < 0

@@ -97,7 +97,7 @@ def _build(o: TrainOptions, train_set):
     net = GeneratorNet(gen, len(train_set), net_kind, fixed, lambda_motion=o.motion_loss,
                        lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss,
                        lambda_coupling=o.coupling_loss, template_noise=o.template_noise,
-                       lambda_speed=o.speed_loss)
+                       lambda_speed=o.speed_loss, lambda_lip_gap=o.lip_gap_loss)
     return net, gen, vae, vae_cfg
 
 

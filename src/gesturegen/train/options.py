@@ -69,6 +69,7 @@ class TrainOptions:
     energy_loss: float = 0.0  # weight of the clip motion-statistics L1 (0: the paper's loss)
     coupling_loss: float = 0.0  # weight of the L1 of the hands' velocity correlation
     speed_loss: float = 0.0  # weight of the L1 between each clip's sorted speeds and the truth's
+    lip_gap_loss: float = 0.0  # weight of the L1 on the inner lips' opening
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
     vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
     template_noise: float = 0.0  # sdt-vae: Gaussian noise on each template, x its per-dim std
@@ -102,7 +103,8 @@ def check_options(o: TrainOptions) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if o.batch_size < 1 or o.template_dim < 1 or not o.lr > 0 or not o.template_lr_scale > 0:
         raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
-    for name in ("motion_loss", "mouth_loss", "energy_loss", "coupling_loss", "speed_loss"):
+    for name in ("motion_loss", "mouth_loss", "energy_loss", "coupling_loss", "speed_loss",
+                 "lip_gap_loss"):
         if not getattr(o, name) >= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be 0 or more, got "
                              f"{getattr(o, name)}")

@@ -121,6 +121,23 @@ def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(pred[..., skeleton.MOUTH_121], poses[..., skeleton.MOUTH_121])
 
 
+# OpenPose face 61-63 (upper inner lip) and the lower inner-lip points facing them, 67-65.
+INNER_UPPER_121 = [9 + 61, 9 + 62, 9 + 63]
+INNER_LOWER_121 = [9 + 67, 9 + 66, 9 + 65]
+
+
+def lip_gap_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 of the inner lips' opening, each upper inner-lip point less the lower one facing
+    it, against the truth's (poses (B, F, 2, 121)).
+
+    Not in the paper: --mouth-loss weighs where the lips are, so a mouth left a little open
+    costs little where the truth shuts it for the 1-3 frames between two words (the studio
+    prompts' short gaps stay open in 70 % of their frames; docs/results.md (n)); the opening
+    is what a closure changes (gesturegen's `--lip-gap-loss`, off by default)."""
+    up, low = INNER_UPPER_121, INNER_LOWER_121
+    return F.l1_loss(pred[..., up] - pred[..., low], poses[..., up] - poses[..., low])
+
+
 def template_kl(codes: torch.Tensor) -> torch.Tensor | None:
     """KL(N(batch mean, batch var) || N(0, 1)) per dimension, averaged; None while degenerate.
 
@@ -141,7 +158,8 @@ class GeneratorNet(nn.Module):
     def __init__(self, generator, num_clips: int, kind: str, fixed=None,
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
                  lambda_energy: float = 0.0, lambda_coupling: float = 0.0,
-                 template_noise: float = 0.0, lambda_speed: float = 0.0):
+                 template_noise: float = 0.0, lambda_speed: float = 0.0,
+                 lambda_lip_gap: float = 0.0):
         super().__init__()
         self.model = generator
         self.template_noise = float(template_noise)
@@ -149,7 +167,7 @@ class GeneratorNet(nn.Module):
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
             ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1),
-            ("speed", lambda_speed, speed_l1))
+            ("speed", lambda_speed, speed_l1), ("lip_gap", lambda_lip_gap, lip_gap_l1))
             if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
