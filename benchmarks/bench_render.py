@@ -16,15 +16,14 @@ import statistics
 import subprocess
 import tempfile
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 from bench_core import FPS, SIZE, moving_skeleton
+from bench_synth import SPEECH
 
 from gesturegen import audio, encode, render
 
-SPEECH = Path(__file__).resolve().parents[1] / "examples" / "real_speech" / "librivox_austen.flac"
 AAC_CODERS = ("twoloop", "fast")  # ffmpeg's default coder, then the route's
 
 # (preset, rate control); the first row is the comparison, the route's own setting is marked
@@ -67,9 +66,7 @@ def draw_only(kp, out, wav):
 
 def audio_snr(mp4: str, wave: np.ndarray) -> float:
     """SNR (dB) of the MP4's decoded soundtrack against the wave it was made from."""
-    raw = subprocess.run([render.ffmpeg_exe(), "-v", "error", "-i", mp4, "-vn", "-f", "f32le",
-                          "-ac", "1", "-ar", "16000", "-"], check=True, capture_output=True).stdout
-    got = np.frombuffer(raw, np.float32)
+    got = audio.load_audio(mp4)
     n = min(len(got), len(wave))
     return float(10 * np.log10(np.sum(wave[:n] ** 2) / np.sum((got[:n] - wave[:n]) ** 2)))
 

@@ -204,10 +204,7 @@ def test_the_soundtrack_decodes_back_to_the_speech_it_was_given(tmp_path):
     frames = int(len(wave) / SR * FPS)
     out = render.render_video(moving_pose(frames), tmp_path / "a.mp4", audio=wave,
                               size=(W, H), canvas=(W, H))
-    raw = subprocess.run([render.ffmpeg_exe(), "-v", "error", "-i", str(out), "-vn", "-f",
-                          "f32le", "-ac", "1", "-ar", str(SR), "-"], capture_output=True,
-                         check=True).stdout
-    got = np.frombuffer(raw, np.float32)
+    got = load_audio(out)  # its soundtrack, decoded by the bundled ffmpeg
     n = frames * SR // int(FPS)
     assert len(got) == pytest.approx(n, abs=SR // 100)
     ref, got = wave[:n], np.pad(got, (0, max(0, n - len(got))))[:n]

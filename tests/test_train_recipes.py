@@ -231,7 +231,8 @@ def test_template_noise_blurs_only_fixed_templates_by_their_spread():
 
 
 def test_lip_gap_loss_weighs_the_opening_not_where_the_mouth_is():
-    from gesturegen.train.recipes import INNER_LOWER_121, INNER_UPPER_121, lip_gap_l1, mouth_l1
+    from gesturegen.skeleton import INNER_LOWER_121, INNER_UPPER_121
+    from gesturegen.train.recipes import lip_gap_l1, mouth_l1
 
     torch.manual_seed(0)
     truth = torch.randn(2, 16, 2, 121)

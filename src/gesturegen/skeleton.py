@@ -37,6 +37,9 @@ _FACE_CHILDREN = np.array([i for i in range(9, 79) if i != HEAD_ROOT])
 LIP_UPPER = 71
 LIP_LOWER = 75
 MOUTH_121 = slice(9 + 48, 9 + 68)  # OpenPose face 48-67: outer and inner lips
+# OpenPose face 61-63 (upper inner lip) and the lower inner-lip points facing them, 67-65.
+INNER_UPPER_121 = [9 + 61, 9 + 62, 9 + 63]
+INNER_LOWER_121 = [9 + 67, 9 + 66, 9 + 65]
 LIP_UPPER_137 = 25 + 62
 LIP_LOWER_137 = 25 + 66
 

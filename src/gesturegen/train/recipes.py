@@ -121,11 +121,6 @@ def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(pred[..., skeleton.MOUTH_121], poses[..., skeleton.MOUTH_121])
 
 
-# OpenPose face 61-63 (upper inner lip) and the lower inner-lip points facing them, 67-65.
-INNER_UPPER_121 = [9 + 61, 9 + 62, 9 + 63]
-INNER_LOWER_121 = [9 + 67, 9 + 66, 9 + 65]
-
-
 def lip_gap_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """L1 of the inner lips' opening, each upper inner-lip point less the lower one facing
     it, against the truth's (poses (B, F, 2, 121)).
@@ -134,7 +129,7 @@ def lip_gap_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     costs little where the truth shuts it for the 1-3 frames between two words (the studio
     prompts' short gaps stay open in 70 % of their frames; docs/results.md (n)); the opening
     is what a closure changes (gesturegen's `--lip-gap-loss`, off by default)."""
-    up, low = INNER_UPPER_121, INNER_LOWER_121
+    up, low = skeleton.INNER_UPPER_121, skeleton.INNER_LOWER_121
     return F.l1_loss(pred[..., up] - pred[..., low], poses[..., up] - poses[..., low])
 
 
