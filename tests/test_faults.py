@@ -296,3 +296,25 @@ def test_pool_reports_the_task_of_a_crashed_worker():
     assert set(got) == set("abcd")
     assert got["a"] is got["c"] is got["d"] is None
     assert "exit status 9" in got["b"]
+
+
+def test_a_worker_stops_once_a_second_stop_while_it_leaves_changes_nothing():
+    """A stopped worker's clean exit must not be broken by a second SIGTERM (its parent-watch
+    thread sends one once the stopping parent has exited): no second KeyboardInterrupt."""
+    script = (
+        "import os, signal, sys, time\n"
+        "from gesturegen import pool\n"
+        "pool._worker_init(os.getppid())\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(5)\n"
+        "    sys.exit('the first stop did not interrupt')\n"
+        "except KeyboardInterrupt:\n"
+        "    pass\n"
+        "os.kill(os.getpid(), signal.SIGTERM)  # the second, while leaving\n"
+        "time.sleep(0.2)\n"
+        "print('left once')\n")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=30)
+    assert res.returncode == 0 and res.stdout.strip() == "left once", res.stderr
+    assert "Traceback" not in res.stderr

@@ -140,13 +140,14 @@ def _worker(work, conn, parent: int) -> None:
             except EOFError:
                 return  # the parent closed its end
             if task is None:
-                signal.signal(signal.SIGTERM, signal.SIG_DFL)  # done: exit quietly if stopped
                 return
             conn.send(work(task))
     except (BrokenPipeError, ConnectionResetError):
         return  # the parent stopped while we worked
     except KeyboardInterrupt:  # SIGTERM from the parent, after the temporaries are removed
         sys.exit(EXIT_CODES[signal.SIGTERM])
+    finally:  # leaving, however: a stop from now on changes nothing (and prints no traceback)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _worker_init(parent: int) -> None:
@@ -155,6 +156,9 @@ def _worker_init(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
 
     def on_term(signum, frame):
+        # One stop per worker: a second one (the parent-watch thread's, once a stopping
+        # parent has exited) would raise again in the middle of the clean exit.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
