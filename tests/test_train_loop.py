@@ -58,9 +58,11 @@ def test_recipe_writes_a_complete_run(tiny_speaker, tmp_path, recipe):
         assert extras["vae"] is model
 
 
-@pytest.mark.parametrize("head", ["reference", "linear"])
-def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path, head):
-    train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2, vae_head=head))
+@pytest.mark.parametrize("head, loss", [("reference", "l1"), ("linear", "pixel")])
+def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path, head, loss):
+    train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2, vae_head=head,
+               vae_loss=loss))
+    assert read_config(tmp_path / "vae")["options"]["vae_loss"] == loss
     train(opts(tiny_speaker, tmp_path / "gen", recipe="sdt-vae", vae=str(tmp_path / "vae")))
     _, _, vae_extras = load_run(tmp_path / "vae")
     cfg, _, extras = load_run(tmp_path / "gen")

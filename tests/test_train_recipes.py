@@ -249,3 +249,45 @@ def test_lip_gap_loss_weighs_the_opening_not_where_the_mouth_is():
     lip_gap_l1(pred, truth).backward()  # the gradient closes the opening it added
     assert float(pred.grad[:, :, 1, INNER_LOWER_121].sum()) > 0
     assert float(pred.grad[:, :, 1, INNER_UPPER_121].sum()) < 0
+
+
+def test_pixel_weights_count_the_pixels_each_number_moves():
+    from gesturegen import skeleton
+    from gesturegen.train.recipes import pixel_weights
+
+    std = torch.full((2, 121), 2.0).numpy()
+    std[:, 0] = 6.0  # a point that moves three times as far per normalised unit
+    w = pixel_weights(std, hierarchical=True).numpy()
+    # carried points: 121 + 21 + 21 (each wrist's hand) + 69 (the face's other points)
+    raw_sum = 2 * (2.0 * (121 + 21 + 21 + 69) + 4.0)  # x and y; point 0 adds 6 - 2
+    scale = w.size / raw_sum
+    assert w.mean() == pytest.approx(1.0)
+    assert w[0, skeleton.HAND_ROOT_LEFT] == pytest.approx(2.0 * 22 * scale)
+    assert w[1, skeleton.HAND_ROOT_RIGHT] == pytest.approx(2.0 * 22 * scale)
+    assert w[0, skeleton.HEAD_ROOT] == pytest.approx(2.0 * 70 * scale)
+    assert w[0, 0] == pytest.approx(6.0 * scale)
+    assert w[0, skeleton.HAND_LEFT_121.start] == pytest.approx(2.0 * scale)  # a finger point
+    flat = pixel_weights(std, hierarchical=False).numpy()  # the global form carries nothing
+    assert flat[0, 0] / flat[0, 1] == pytest.approx(3.0) and flat[0, 3] == flat[0, 1]
+
+
+def test_vae_pixel_loss_weighs_each_numbers_error():
+    from gesturegen.train.models import build_template_vae
+    from gesturegen.train.recipes import VAENet
+    from gesturegen.train.setup import check_options
+
+    torch.manual_seed(0)
+    vae = build_template_vae("tiny", norm="BN", code_dim=4)
+    poses = torch.randn(2, 64, 2, 121)
+    weights = torch.rand(2, 121)
+    out = VAENet(vae)(None, poses, None)
+    plain = VAENet(vae).losses(out, poses)[1]
+    weighted = VAENet(vae, weights=weights).losses(out, poses)[1]
+    err = (out[0] - poses).abs()
+    assert float(plain["l1"]) == pytest.approx(float(err.mean()), rel=1e-6)
+    assert float(weighted["l1"]) == pytest.approx(float((err * weights).mean()), rel=1e-6)
+    assert float(weighted["kl"]) == pytest.approx(float(plain["kl"]))
+    for bad in (TrainOptions(recipe="vae", data="d", out="o", lr=1e-4, vae_loss="l2"),
+                TrainOptions(recipe="sdt-vae", data="d", out="o", lr=1e-4, vae_loss="pixel")):
+        with pytest.raises(ValueError, match="--vae-loss"):
+            check_options(bad)

@@ -17,7 +17,7 @@ from gesturegen.train.audio2body import Audio2BodyNet
 from gesturegen.train.discriminator import MotionGAN
 from gesturegen.train.models import build_generator, build_template_vae, num_parameters
 from gesturegen.train.moglow import MoGlowNet
-from gesturegen.train.recipes import GeneratorNet, VAENet
+from gesturegen.train.recipes import GeneratorNet, VAENet, pixel_weights
 from gesturegen.train.setup import (DEFAULT_EPOCHS, TrainOptions, check_new_run_dir, check_options,
                                     check_precision, init_distributed, model_norm,
                                     options_for_resume, recipe_defaults, run_config)
@@ -76,7 +76,7 @@ def _vae_templates(o: TrainOptions, train_set):
     return extras["templates"], vae, info
 
 
-def _build(o: TrainOptions, train_set):
+def _build(o: TrainOptions, train_set, stats: dict):
     """(net, model, vae or None, vae config or None): the module this recipe trains."""
     torch.manual_seed(o.seed)  # same initial weights on every rank and every rerun
     if o.recipe in BASELINE_NETS:
@@ -85,7 +85,11 @@ def _build(o: TrainOptions, train_set):
     if o.recipe == "vae":
         vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim,
                                  head=o.vae_head)
-        return VAENet(vae, o.kl_weight), vae, None, None
+        weights = None
+        if o.vae_loss == "pixel":
+            _, std = tdata.form_stats(stats, o.hierarchical, os.path.join(o.data, "stats.json"))
+            weights = pixel_weights(std, o.hierarchical)
+        return VAENet(vae, o.kl_weight, weights), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
                           template=kind)
@@ -213,7 +217,7 @@ class _Trainer:
         if dist.world > 1:  # every rank checked the run folder before rank 0 writes into it
             torch.distributed.barrier()
         o, self.device = self.o, dist.device
-        self.net, model, self.vae, vae_cfg = _build(o, self.train_set)
+        self.net, model, self.vae, vae_cfg = _build(o, self.train_set, stats)
         if o.init and not o.resume:
             _init_from(o.init, model)
         self.net.to(self.device)

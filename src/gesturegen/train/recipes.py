@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -210,17 +211,37 @@ class GeneratorNet(nn.Module):
         return self.model(mel, num_frames, code)
 
 
+def pixel_weights(std, hierarchical: bool) -> torch.Tensor:
+    """(2, 121) weights of the model's pose numbers by the pixels each one moves, mean 1
+    (`std` (2, 121): the pose form's statistics, as data.form_stats gives them).
+
+    A normalised number's error of e moves its point by e * std pixels, and in the
+    hierarchical form a root carries its children: a wrist its 21 hand points, the nose tip
+    the 69 other face points. So w = std * (1 + children), to first order the L1 of the
+    neck-relative pixels a viewer sees."""
+    carried = np.ones(skeleton.NUM_LANDMARKS)
+    if hierarchical:
+        carried[skeleton.HAND_ROOT_LEFT] += skeleton.HAND_LEFT_121.stop - skeleton.HAND_LEFT_121.start
+        carried[skeleton.HAND_ROOT_RIGHT] += skeleton.HAND_RIGHT_121.stop - skeleton.HAND_RIGHT_121.start
+        carried[skeleton.HEAD_ROOT] += skeleton.FACE_121.stop - skeleton.FACE_121.start - 1
+    w = np.asarray(std, dtype=np.float64) * carried
+    return torch.as_tensor(w / w.mean(), dtype=torch.float32)
+
+
 class VAENet(nn.Module):
     """The template VAE trained to reconstruct pose clips (L1 + kl_weight KL, 0.1 as the
-    reference; a smaller weight lets the code carry more of a clip's motion)."""
+    reference; a smaller weight lets the code carry more of a clip's motion). `weights`
+    (2, 121), e.g. pixel_weights, weigh each pose number's L1 (None: all alike)."""
 
     kind = "vae-train"
     templates = None
 
-    def __init__(self, vae, kl_weight: float | None = None):
+    def __init__(self, vae, kl_weight: float | None = None, weights: torch.Tensor | None = None):
         super().__init__()
         self.model = vae
         self.kl_weight = LAMBDA_VAE_KL if kl_weight is None else float(kl_weight)
+        self.register_buffer("weights", None if weights is None else weights.float(),
+                             persistent=False)
 
     def forward(self, mel, poses, index, noise=None):
         mu, logvar = self.model.encoder(poses)
@@ -230,7 +251,8 @@ class VAENet(nn.Module):
 
     def losses(self, out, poses):
         recon, mu, logvar = (t.float() for t in out)
-        l1 = F.l1_loss(recon, poses)
+        err = (recon - poses.float()).abs()
+        l1 = err.mean() if self.weights is None else (err * self.weights).mean()
         kl = 0.5 * (-logvar + mu ** 2 + torch.exp(logvar) - 1).mean()
         loss = LAMBDA_REG * l1 + self.kl_weight * kl
         return loss, {"l1": l1, "kl": kl, "loss": loss}
