@@ -61,9 +61,10 @@ def test_recipe_writes_a_complete_run(tiny_speaker, tmp_path, recipe):
 @pytest.mark.parametrize("head, loss", [("reference", "l1"), ("linear", "pixel")])
 def test_sdt_vae_uses_the_vae_mu_as_fixed_templates(tiny_speaker, tmp_path, head, loss):
     train(opts(tiny_speaker, tmp_path / "vae", recipe="vae", steps=2, vae_head=head,
-               vae_loss=loss))
-    assert read_config(tmp_path / "vae")["options"]["vae_loss"] == loss
-    train(opts(tiny_speaker, tmp_path / "gen", recipe="sdt-vae", vae=str(tmp_path / "vae")))
+               pose_loss=loss))
+    assert read_config(tmp_path / "vae")["options"]["pose_loss"] == loss
+    train(opts(tiny_speaker, tmp_path / "gen", recipe="sdt-vae", vae=str(tmp_path / "vae"),
+               pose_loss=loss))
     _, _, vae_extras = load_run(tmp_path / "vae")
     cfg, _, extras = load_run(tmp_path / "gen")
     np.testing.assert_array_equal(extras["templates"], vae_extras["templates"])

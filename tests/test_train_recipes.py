@@ -271,9 +271,9 @@ def test_pixel_weights_count_the_pixels_each_number_moves():
     assert flat[0, 0] / flat[0, 1] == pytest.approx(3.0) and flat[0, 3] == flat[0, 1]
 
 
-def test_vae_pixel_loss_weighs_each_numbers_error():
-    from gesturegen.train.models import build_template_vae
-    from gesturegen.train.recipes import VAENet
+def test_pixel_pose_loss_weighs_each_numbers_error():
+    from gesturegen.train.models import build_generator, build_template_vae
+    from gesturegen.train.recipes import GeneratorNet, VAENet
     from gesturegen.train.setup import check_options
 
     torch.manual_seed(0)
@@ -287,7 +287,12 @@ def test_vae_pixel_loss_weighs_each_numbers_error():
     assert float(plain["l1"]) == pytest.approx(float(err.mean()), rel=1e-6)
     assert float(weighted["l1"]) == pytest.approx(float((err * weights).mean()), rel=1e-6)
     assert float(weighted["kl"]) == pytest.approx(float(plain["kl"]))
-    for bad in (TrainOptions(recipe="vae", data="d", out="o", lr=1e-4, vae_loss="l2"),
-                TrainOptions(recipe="sdt-vae", data="d", out="o", lr=1e-4, vae_loss="pixel")):
-        with pytest.raises(ValueError, match="--vae-loss"):
+    gen = GeneratorNet(build_generator("tiny", template_dim=4), 2, "bp", weights=weights)
+    pred = gen(torch.randn(2, 80, 427), poses, torch.tensor([0, 1]))
+    err = (pred[0].float() - poses).abs()
+    assert float(gen.losses(pred, poses)[1]["l1"]) == pytest.approx(
+        float((err * weights).mean()), rel=1e-6)
+    for bad in (TrainOptions(recipe="vae", data="d", out="o", lr=1e-4, pose_loss="l2"),
+                TrainOptions(recipe="s2g", data="d", out="o", lr=1e-4, pose_loss="pixel")):
+        with pytest.raises(ValueError, match="--pose-loss"):
             check_options(bad)

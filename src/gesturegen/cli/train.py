@@ -6,7 +6,7 @@ import click
 
 from gesturegen.cli.options import is_quiet, verbosity
 from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, VAE_HEADS,
-                                      VAE_LOSSES, TrainOptions)
+                                      POSE_LOSSES, TrainOptions)
 
 
 @click.command()
@@ -81,10 +81,10 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @click.option("--vae-head", type=click.Choice(VAE_HEADS), default="reference", show_default=True,
               help="The template VAE's mu/logvar layer (--recipe vae): the reference's conv + "
                    "norm + LeakyReLU, or a plain conv (a code the decoder can use sooner).")
-@click.option("--vae-loss", type=click.Choice(VAE_LOSSES), default="l1", show_default=True,
-              help="The template VAE's reconstruction loss (--recipe vae): the reference's L1 "
-                   "over the model's pose numbers, or 'pixel', each weighed by the pixels it "
-                   "moves (a wrist moves its hand), so the code holds the arms' stance.")
+@click.option("--pose-loss", type=click.Choice(POSE_LOSSES), default="l1", show_default=True,
+              help="The pose L1 (VAE and SDT recipes): the reference's, every number of the "
+                   "model's pose alike, or 'pixel', each weighed by the pixels it moves (a "
+                   "wrist moves its hand), so the arms' stance counts as a viewer sees it.")
 @click.option("--template-noise", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="sdt-vae: add Gaussian noise of this many template std to each clip's "
                    "template while training (the generator leans less on the template).")
@@ -95,7 +95,7 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
-          energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, vae_loss,
+          energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
           template_noise, init):
     """Train a gesture generator or the template VAE on one speaker.
 
@@ -118,7 +118,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
         speed_loss=speed_loss, lip_gap_loss=lip_gap_loss,
-        kl_weight=kl_weight, vae_head=vae_head, vae_loss=vae_loss, template_noise=template_noise, init=init,
+        kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss, template_noise=template_noise, init=init,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

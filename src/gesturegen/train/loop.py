@@ -76,6 +76,14 @@ def _vae_templates(o: TrainOptions, train_set):
     return extras["templates"], vae, info
 
 
+def _pose_weights(o: TrainOptions, stats: dict):
+    """The pose L1's per-number weights (--pose-loss pixel), or None for the plain L1."""
+    if o.pose_loss != "pixel":
+        return None
+    _, std = tdata.form_stats(stats, o.hierarchical, os.path.join(o.data, "stats.json"))
+    return pixel_weights(std, o.hierarchical)
+
+
 def _build(o: TrainOptions, train_set, stats: dict):
     """(net, model, vae or None, vae config or None): the module this recipe trains."""
     torch.manual_seed(o.seed)  # same initial weights on every rank and every rerun
@@ -85,11 +93,7 @@ def _build(o: TrainOptions, train_set, stats: dict):
     if o.recipe == "vae":
         vae = build_template_vae(o.preset, norm=model_norm(o), code_dim=o.template_dim,
                                  head=o.vae_head)
-        weights = None
-        if o.vae_loss == "pixel":
-            _, std = tdata.form_stats(stats, o.hierarchical, os.path.join(o.data, "stats.json"))
-            weights = pixel_weights(std, o.hierarchical)
-        return VAENet(vae, o.kl_weight, weights), vae, None, None
+        return VAENet(vae, o.kl_weight, _pose_weights(o, stats)), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
                           template=kind)
@@ -101,7 +105,8 @@ def _build(o: TrainOptions, train_set, stats: dict):
     net = GeneratorNet(gen, len(train_set), net_kind, fixed, lambda_motion=o.motion_loss,
                        lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss,
                        lambda_coupling=o.coupling_loss, template_noise=o.template_noise,
-                       lambda_speed=o.speed_loss, lambda_lip_gap=o.lip_gap_loss)
+                       lambda_speed=o.speed_loss, lambda_lip_gap=o.lip_gap_loss,
+                       weights=_pose_weights(o, stats))
     return net, gen, vae, vae_cfg
 
 

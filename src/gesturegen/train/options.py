@@ -25,12 +25,13 @@ NORMS = ("BN", "IN", "IN*")
 # 1) is as large as mu's spread, and a short run's decoder learns to ignore much of the code.
 # "linear": a plain conv with bias, mu and logvar free (docs/results.md (l)).
 VAE_HEADS = ("reference", "linear")
-# The template VAE's reconstruction loss. "l1": the reference's, every coordinate of the
-# model's (hierarchical, normalised) pose alike. There a wrist is 4 of 242 numbers, though it
-# carries its 21 finger points: the arms' posture is 3 % of the loss, and the codes learn the
-# face (head yaw R^2 0.93) and not the clip's stance (R^2 0.02 of its mean wrist positions).
-# "pixel": each coordinate weighed by the pixels it moves (recipes.pixel_weights).
-VAE_LOSSES = ("l1", "pixel")
+# The pose L1 of the VAE and the SDT recipes. "l1": the reference's, every number of the
+# model's (hierarchical, normalised) pose alike. There a wrist is 2 of 242 numbers though it
+# carries its 21 finger points, so the arms' posture is a few % of the loss: a VAE's codes
+# learnt the face (head yaw R^2 0.93) and not the clip's stance (R^2 0.02-0.05 of its mean
+# wrist positions). "pixel": each number weighed by the pixels it moves (recipes.pixel_weights).
+POSE_LOSSES = ("l1", "pixel")
+POSE_LOSS_RECIPES = ("vae", "regression", "sdt-bp", "sdt-vae", "frame-bp")
 LAMBDA_GAN = 0.1  # reference VOICE2POSE.POSE_DISCRIMINATOR.LAMBDA_GAN of the s2g config
 DEFAULT_EPOCHS = 100  # reference TRAIN.NUM_EPOCHS
 DEFAULT_LR = 1e-4  # reference TRAIN.LR (Adam, no weight decay)
@@ -78,7 +79,7 @@ class TrainOptions:
     lip_gap_loss: float = 0.0  # weight of the L1 on the inner lips' opening
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
     vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
-    vae_loss: str = "l1"  # the VAE's reconstruction loss (VAE_LOSSES)
+    pose_loss: str = "l1"  # the pose L1's weighting (POSE_LOSSES)
     template_noise: float = 0.0  # sdt-vae: Gaussian noise on each template, x its per-dim std
     init: str | None = None  # a run whose model weights start this one (fine-tuning)
 
@@ -127,10 +128,12 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"--template-noise goes with --recipe sdt-vae, not {o.recipe}")
     if o.vae_head != "reference" and o.recipe != "vae":
         raise ValueError(f"--vae-head goes with --recipe vae, not {o.recipe}")
-    if o.vae_loss not in VAE_LOSSES:
-        raise ValueError(f"unknown --vae-loss {o.vae_loss!r}; choose one of {', '.join(VAE_LOSSES)}")
-    if o.vae_loss != "l1" and o.recipe != "vae":
-        raise ValueError(f"--vae-loss goes with --recipe vae, not {o.recipe}")
+    if o.pose_loss not in POSE_LOSSES:
+        raise ValueError(f"unknown --pose-loss {o.pose_loss!r}; choose one of "
+                         f"{', '.join(POSE_LOSSES)}")
+    if o.pose_loss != "l1" and o.recipe not in POSE_LOSS_RECIPES:
+        raise ValueError(f"--pose-loss goes with --recipe {', '.join(POSE_LOSS_RECIPES)}, "
+                         f"not {o.recipe}")
     if o.init and not o.resume and not os.path.isfile(os.path.join(o.init, CHECKPOINTS,
                                                                     LAST_CHECKPOINT)):
         raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"

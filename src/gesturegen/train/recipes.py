@@ -155,9 +155,11 @@ class GeneratorNet(nn.Module):
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
                  lambda_energy: float = 0.0, lambda_coupling: float = 0.0,
                  template_noise: float = 0.0, lambda_speed: float = 0.0,
-                 lambda_lip_gap: float = 0.0):
+                 lambda_lip_gap: float = 0.0, weights: torch.Tensor | None = None):
         super().__init__()
         self.model = generator
+        self.register_buffer("weights", None if weights is None else weights.float(),
+                             persistent=False)
         self.template_noise = float(template_noise)
         # the optional terms beside the paper's L1: (loss name, weight, function), in order
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
@@ -186,7 +188,7 @@ class GeneratorNet(nn.Module):
     def losses(self, out, poses):
         pred, code = out
         pred = pred.float()
-        l1 = F.l1_loss(pred, poses)
+        l1 = weighted_l1(pred, poses, self.weights)
         losses = {"l1": l1}
         loss = LAMBDA_REG * l1
         for name, weight, fn in self.extra_losses:
@@ -211,6 +213,13 @@ class GeneratorNet(nn.Module):
         return self.model(mel, num_frames, code)
 
 
+def weighted_l1(pred: torch.Tensor, poses: torch.Tensor, weights=None) -> torch.Tensor:
+    """Mean abs error of (B, F, 2, 121) poses, each number's weighed by `weights` (2, 121)
+    when given (pixel_weights: mean 1, so the loss keeps the plain L1's scale)."""
+    err = (pred - poses.float()).abs()
+    return err.mean() if weights is None else (err * weights).mean()
+
+
 def pixel_weights(std, hierarchical: bool) -> torch.Tensor:
     """(2, 121) weights of the model's pose numbers by the pixels each one moves, mean 1
     (`std` (2, 121): the pose form's statistics, as data.form_stats gives them).
@@ -230,8 +239,8 @@ def pixel_weights(std, hierarchical: bool) -> torch.Tensor:
 
 class VAENet(nn.Module):
     """The template VAE trained to reconstruct pose clips (L1 + kl_weight KL, 0.1 as the
-    reference; a smaller weight lets the code carry more of a clip's motion). `weights`
-    (2, 121), e.g. pixel_weights, weigh each pose number's L1 (None: all alike)."""
+    reference; a smaller weight lets the code carry more of a clip's motion); `weights`
+    as weighted_l1's."""
 
     kind = "vae-train"
     templates = None
@@ -251,8 +260,7 @@ class VAENet(nn.Module):
 
     def losses(self, out, poses):
         recon, mu, logvar = (t.float() for t in out)
-        err = (recon - poses.float()).abs()
-        l1 = err.mean() if self.weights is None else (err * self.weights).mean()
+        l1 = weighted_l1(recon, poses, self.weights)
         kl = 0.5 * (-logvar + mu ** 2 + torch.exp(logvar) - 1).mean()
         loss = LAMBDA_REG * l1 + self.kl_weight * kl
         return loss, {"l1": l1, "kl": kl, "loss": loss}
