@@ -11,6 +11,10 @@ still body with a shut mouth on silence. --speaker PRESET adds a reference row: 
 speaker the model was trained on (gesturegen.data.synthetic), driven by the same recordings with
 --seeds hidden styles, its diversity taken with the neck of every take put where the first
 take's is (the model works neck-relative, so framing is no diversity it can make).
+
+Seed diversity is a mean over pairs of takes, so --seeds sets how good an estimate it is: 4
+seeds give 6 pairs, and on the previous default seeds 0-3 gave 19.0 px where seeds 0-7 give
+27.0 and six other sets of 4 fitted draws 26-30 (VE9QRP). Hence the default of 8 (28 pairs).
 """
 
 from __future__ import annotations
@@ -63,7 +67,7 @@ def end_rank(kp: np.ndarray) -> float:
     return float((peaks[:-1] < peaks[-1]).mean()) if len(peaks) > 1 else float("nan")
 
 
-def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12) -> dict:
+def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12) -> dict:
     model = gesturegen.load_model(model_name)
     canvas = model.config.canvas
     report = {"model": model_name, "recordings": [], "off_canvas": {}}
@@ -98,7 +102,7 @@ def check(model_name: str, paths: list[str], seeds: int = 4, templates: int = 12
     return report
 
 
-def speaker_row(preset: str, path: str, seeds: int = 4) -> dict:
+def speaker_row(preset: str, path: str, seeds: int = 8) -> dict:
     """The realism measures of the synthetic speaker itself on a recording (see the top)."""
     from gesturegen.data.synthetic import sample_style, simulate_clip
 
@@ -124,7 +128,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("audio", nargs="+")
     ap.add_argument("--model", default="default")
-    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--json", default=None)
     ap.add_argument("--speaker", default=None, help="a speaker preset (xing): its own row")
     args = ap.parse_args(argv)

@@ -201,7 +201,7 @@ def test_evaluate_exports_a_run_folder_first(tmp_path):
 def test_seed_sampling_is_the_bundles_choice(tmp_path):
     from gesturegen.cli.export import SEED_SAMPLINGS
     from gesturegen.config import SEED_SAMPLINGS as KNOWN
-    from gesturegen.templates import sample
+    from gesturegen.templates import draw
 
     assert SEED_SAMPLINGS == KNOWN  # the CLI's copy (kept for --help's speed) is the config's
     run = _run(tmp_path)
@@ -213,7 +213,7 @@ def test_seed_sampling_is_the_bundles_choice(tmp_path):
         model = load_model(out)
         assert json.loads((out / "model.json").read_text())["template"]["seed_sampling"] == how
         vec, meta = model.resolve_template(seed=4)
-        expect = sample(4, DIM, model.templates if how == "fitted" else None)
+        expect = draw(4, how, DIM, model.templates)
         assert np.allclose(vec, expect) and meta["sampling"] == how
     assert not np.allclose(load_model(tmp_path / "fitted").resolve_template(seed=4)[0],
                            load_model(tmp_path / "normal").resolve_template(seed=4)[0])

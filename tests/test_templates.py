@@ -47,3 +47,17 @@ def test_bad_seed_or_template_table_is_refused():
         T.sample(-1, 4, learned(10))
     with pytest.raises(T.TemplateError, match="shape"):
         T.sample(0, 8, learned(10))
+
+
+def test_learned_sampling_draws_the_learned_templates_themselves():
+    rows = learned(5)
+    draws = np.stack([T.draw(s, "learned", 4, rows) for s in range(400)])
+    hits = [(draws == r).all(axis=1).sum() for r in rows]
+    assert sum(hits) == 400 and min(hits) > 40  # every draw a row; each row drawn (uniform: 80)
+    assert np.array_equal(T.draw(9, "learned", 4, rows), T.draw(9, "learned", 4, rows))
+    assert np.array_equal(T.draw(2, "fitted", 4, rows), T.sample(2, 4, rows))
+    assert np.array_equal(T.draw(2, "normal", 4, rows), T.sample(2, 4, None))
+    with pytest.raises(T.TemplateError, match="no learned templates"):
+        T.draw(0, "learned", 4, None)
+    with pytest.raises(T.TemplateError, match="non-negative"):
+        T.draw(-1, "learned", 4, rows)

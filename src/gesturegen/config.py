@@ -31,7 +31,7 @@ FTD_ENCODER_FILE = "ftd_encoder.onnx"
 TEMPLATE_KINDS = ("bp", "vae", "none")
 # Where a seed's template is drawn: N(0, I), or a Gaussian fitted to the learned templates
 # (where the generator's templates live when they do not match the VAE prior).
-SEED_SAMPLINGS = ("normal", "fitted")
+SEED_SAMPLINGS = ("normal", "fitted", "learned")
 MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
 QUANTIZE_KINDS = ("none", "int8", "bf16")
 NUM_STATS = 242  # 2 x 121: x row then y row, the reference's reshape(2, 121)

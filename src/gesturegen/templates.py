@@ -1,9 +1,12 @@
 """Template vectors: a seeded draw, a row of templates.npy, a mix of rows, or by example.
 
-A seed draws from where the generator's templates live: a Gaussian fitted to the bundle's
-learned templates (templates.npy: mean and a Ledoit-Wolf-shrunk covariance, so 12 templates
-in 32 dimensions still give a full-rank, well-conditioned Gaussian), or N(0, I) for a bundle
-without them. The same seed gives the same standard-normal draw z either way: x = m + C^(1/2) z.
+A seed draws from where the generator's templates live, as the bundle says (model.json
+template.seed_sampling): "fitted", a Gaussian fitted to the bundle's learned templates
+(templates.npy: mean and a Ledoit-Wolf-shrunk covariance, so 12 templates in 32 dimensions
+still give a full-rank, well-conditioned Gaussian); "learned", one of those templates itself
+(their empirical distribution: every seed a style the generator was trained on); "normal",
+N(0, I), also for a bundle without templates. The same seed gives the same standard-normal
+draw z for "normal" and "fitted": x = m + C^(1/2) z.
 """
 
 from __future__ import annotations
@@ -36,6 +39,23 @@ def sample(seed: int, dim: int, templates: np.ndarray | None = None) -> np.ndarr
         return z.astype(np.float32)
     mean, root = fitted
     return (mean + root @ z).astype(np.float32)
+
+
+def learned_row(seed: int, templates: np.ndarray | None) -> np.ndarray:
+    """Row k of the learned templates, k drawn uniformly with `seed` (numpy's default_rng)."""
+    if seed is None or int(seed) < 0:
+        raise TemplateError(f"seed must be a non-negative integer, got {seed}")
+    if templates is None or len(templates) == 0:
+        raise TemplateError("this model has no learned templates to draw a seed from")
+    k = int(np.random.default_rng(int(seed)).integers(len(templates)))
+    return np.asarray(templates[k], dtype=np.float32)
+
+
+def draw(seed: int, sampling: str, dim: int, templates: np.ndarray | None) -> np.ndarray:
+    """A seed's template by a bundle's seed_sampling ("normal", "fitted" or "learned")."""
+    if sampling == "learned":
+        return learned_row(seed, templates)
+    return sample(seed, dim, templates if sampling == "fitted" else None)
 
 
 def fit_gaussian(templates: np.ndarray | None, dim: int | None = None):
@@ -174,10 +194,7 @@ def resolve(cfg, model_name: str, learned, encode, seed=None, template=None,
         vec, meta = _from_source(template_from, cfg, model_name, encode)
     else:
         seed = 0 if seed is None else int(seed)
-        # The bundle says where seeds are drawn (model.json template.seed_sampling): N(0, I)
-        # or the Gaussian fitted to its learned templates.
-        fitted = cfg.seed_sampling == "fitted"
-        vec = sample(seed, cfg.template_dim, learned if fitted else None)
+        vec = draw(seed, cfg.seed_sampling, cfg.template_dim, learned)
         meta = {"mode": "sample", "seed": seed, "sampling": cfg.seed_sampling}
     meta["vector"] = [round(float(v), 6) for v in vec]
     return vec, meta

@@ -13,7 +13,7 @@ import click
 from gesturegen.cli.options import is_quiet, verbosity
 
 QUANTIZE = ("none", "int8", "bf16")
-SEED_SAMPLINGS = ("normal", "fitted")  # config.SEED_SAMPLINGS, kept here for --help's speed
+SEED_SAMPLINGS = ("normal", "fitted", "learned")  # config.SEED_SAMPLINGS, kept here for --help's speed
 TRAIN_EXTRA = ("needs the training extra (torch, onnx): pip install 'gesturegen[train]'; for a "
                "CPU-only torch first run pip install torch --index-url "
                "https://download.pytorch.org/whl/cpu")
@@ -103,8 +103,9 @@ def _read_metrics(path):
 @click.option("--metrics", "metrics_file", type=click.Path(path_type=Path),
               help="JSON object of evaluation figures to store in model.json.")
 @click.option("--seed-sampling", type=click.Choice(SEED_SAMPLINGS), default="normal",
-              show_default=True, help="Where `--seed N` draws a template: N(0, I), or a "
-                                      "Gaussian fitted to the learned templates.")
+              show_default=True, help="Where `--seed N` draws a template: N(0, I), a "
+                                      "Gaussian fitted to the learned templates, or one of "
+                                      "the learned templates themselves.")
 @verbosity
 @click.pass_context
 def export(ctx, run, output, vae_run, quantize, force, name, checkpoint, metrics_file,

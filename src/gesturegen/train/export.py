@@ -340,8 +340,8 @@ def export_run(run_dir, out_dir, vae_run=None, quantize: str = "none", force: bo
     training, run_metrics = _run_summary(run_dir, config, extras)
     cfg = config_from_run(config, name or Path(out_dir).name, training,
                           dict(run_metrics, **(metrics or {})))
-    if seed_sampling == "fitted" and (kind == "none" or extras.get("templates") is None):
-        raise ValueError(f"{run_dir}: has no learned templates to fit seeds to; export it "
+    if seed_sampling != "normal" and (kind == "none" or extras.get("templates") is None):
+        raise ValueError(f"{run_dir}: has no learned templates to draw seeds from; export it "
                          f"with --seed-sampling normal")
     cfg.seed_sampling = seed_sampling
     graphs = None
