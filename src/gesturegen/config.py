@@ -29,8 +29,9 @@ FLOW_FEATURES_FILE = "flow_features.onnx"  # a flow bundle's audio features grap
 FTD_ENCODER_FILE = "ftd_encoder.onnx"
 
 TEMPLATE_KINDS = ("bp", "vae", "none")
-# Where a seed's template is drawn: N(0, I), or a Gaussian fitted to the learned templates
-# (where the generator's templates live when they do not match the VAE prior).
+# Where a seed's template is drawn: N(0, I), a Gaussian fitted to the learned templates, or one
+# of the learned templates (where the generator's templates live when they do not match the
+# VAE prior; gesturegen.templates).
 SEED_SAMPLINGS = ("normal", "fitted", "learned")
 MODEL_KINDS = ("generator", "flow")  # generator.onnx: one pass, or one step of a flow
 QUANTIZE_KINDS = ("none", "int8", "bf16")

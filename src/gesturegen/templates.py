@@ -31,9 +31,7 @@ def sample(seed: int, dim: int, templates: np.ndarray | None = None) -> np.ndarr
     """A (dim,) template drawn with `seed` (numpy's default_rng, stable across platforms):
     from ``fit_gaussian(templates)`` when the model has 2 or more learned templates, else
     from N(0, I)."""
-    if seed is None or int(seed) < 0:
-        raise TemplateError(f"seed must be a non-negative integer, got {seed}")
-    z = np.random.default_rng(int(seed)).standard_normal(dim)
+    z = _rng(seed).standard_normal(dim)
     fitted = fit_gaussian(templates, dim)
     if fitted is None:
         return z.astype(np.float32)
@@ -41,13 +39,19 @@ def sample(seed: int, dim: int, templates: np.ndarray | None = None) -> np.ndarr
     return (mean + root @ z).astype(np.float32)
 
 
-def learned_row(seed: int, templates: np.ndarray | None) -> np.ndarray:
-    """Row k of the learned templates, k drawn uniformly with `seed` (numpy's default_rng)."""
+def _rng(seed) -> np.random.Generator:
+    """numpy's default_rng for a seed, refused unless a non-negative integer."""
     if seed is None or int(seed) < 0:
         raise TemplateError(f"seed must be a non-negative integer, got {seed}")
+    return np.random.default_rng(int(seed))
+
+
+def learned_row(seed: int, templates: np.ndarray | None) -> np.ndarray:
+    """Row k of the learned templates, k drawn uniformly with `seed` (numpy's default_rng)."""
+    rng = _rng(seed)
     if templates is None or len(templates) == 0:
         raise TemplateError("this model has no learned templates to draw a seed from")
-    k = int(np.random.default_rng(int(seed)).integers(len(templates)))
+    k = int(rng.integers(len(templates)))
     return np.asarray(templates[k], dtype=np.float32)
 
 

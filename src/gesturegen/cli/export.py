@@ -13,7 +13,7 @@ import click
 from gesturegen.cli.options import is_quiet, verbosity
 
 QUANTIZE = ("none", "int8", "bf16")
-SEED_SAMPLINGS = ("normal", "fitted", "learned")  # config.SEED_SAMPLINGS, kept here for --help's speed
+SEED_SAMPLINGS = ("normal", "fitted", "learned")  # config.SEED_SAMPLINGS, here for --help's speed
 TRAIN_EXTRA = ("needs the training extra (torch, onnx): pip install 'gesturegen[train]'; for a "
                "CPU-only torch first run pip install torch --index-url "
                "https://download.pytorch.org/whl/cpu")

@@ -118,7 +118,8 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
         speed_loss=speed_loss, lip_gap_loss=lip_gap_loss,
-        kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss, template_noise=template_noise, init=init,
+        kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss,
+        template_noise=template_noise, init=init,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

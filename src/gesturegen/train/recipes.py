@@ -228,11 +228,12 @@ def pixel_weights(std, hierarchical: bool) -> torch.Tensor:
     hierarchical form a root carries its children: a wrist its 21 hand points, the nose tip
     the 69 other face points. So w = std * (1 + children), to first order the L1 of the
     neck-relative pixels a viewer sees."""
-    carried = np.ones(skeleton.NUM_LANDMARKS)
+    sk = skeleton
+    carried = np.ones(sk.NUM_LANDMARKS)
     if hierarchical:
-        carried[skeleton.HAND_ROOT_LEFT] += skeleton.HAND_LEFT_121.stop - skeleton.HAND_LEFT_121.start
-        carried[skeleton.HAND_ROOT_RIGHT] += skeleton.HAND_RIGHT_121.stop - skeleton.HAND_RIGHT_121.start
-        carried[skeleton.HEAD_ROOT] += skeleton.FACE_121.stop - skeleton.FACE_121.start - 1
+        carried[sk.HAND_ROOT_LEFT] += sk.HAND_LEFT_121.stop - sk.HAND_LEFT_121.start
+        carried[sk.HAND_ROOT_RIGHT] += sk.HAND_RIGHT_121.stop - sk.HAND_RIGHT_121.start
+        carried[sk.HEAD_ROOT] += sk.FACE_121.stop - sk.FACE_121.start - 1  # less the root
     w = np.asarray(std, dtype=np.float64) * carried
     return torch.as_tensor(w / w.mean(), dtype=torch.float32)
 
