@@ -85,6 +85,7 @@ def test_a_body_with_nothing_gives_nan_everywhere_not_an_error():
     wave = np.random.default_rng(0).normal(0, 0.1, SR * 4).astype(np.float32)
     m = R.measures(np.zeros((60, 137, 3)), wave)
     assert set(m) == set(R.UNITS) - {"diversity"}
+    assert m.pop("silent_frames") == 0  # no lips, so no silent frame is counted
     assert all(math.isnan(v) for v in m.values())
     no_shoulders = body()
     no_shoulders[:, [2, 5], 2] = 0.0
@@ -174,6 +175,7 @@ def test_silence_closes_the_mouth_or_not():
     kp = body(60)
     kp[:, 91, 1] = kp[:, 87, 1] + np.where(np.arange(60) < 30, 10.0, 0.5)  # 0.5 px at SW 100
     assert R.measures(kp, wave)["mouth_closed_silent"] == 1.0
+    assert R.measures(kp, wave)["silent_frames"] == 30  # the 2 s of hiss at 15 fps
     kp[:, 91, 1] = kp[:, 87, 1] + 10.0  # 10 px at SW 100 = 32 px at SW 320: open
     assert R.measures(kp, wave)["mouth_closed_silent"] == 0.0
     assert math.isnan(R.measures(kp, steady)["mouth_closed_silent"])  # never silent
@@ -246,6 +248,19 @@ def test_bad_shapes_and_audio_raise_value_error():
         R.measures(body(), np.zeros(SR, np.float32), sample_rate=8000)
     with pytest.raises(ValueError, match="NaN"):
         R.measures(body(), np.full(SR, np.nan, np.float32))
+
+
+def test_summarize_pools_silent_frames_over_clips():
+    # 9 silent frames all shut and 151 with 60 shut: 69 of 160, not the clips' mean 0.70.
+    rows = [{"mouth_closed_silent": 1.0, "silent_frames": 9, "speed_mean": 1.0},
+            {"mouth_closed_silent": 60 / 151, "silent_frames": 151, "speed_mean": 3.0},
+            {"mouth_closed_silent": math.nan, "silent_frames": 0, "speed_mean": 2.0}]
+    s = R.summarize(rows)
+    assert s["mouth_closed_silent"] == pytest.approx(69 / 160)
+    assert s["silent_frames"] == pytest.approx(160 / 3) and s["speed_mean"] == 2.0
+    # without counts (older rows) it stays the clips' mean
+    assert R.summarize([{"mouth_closed_silent": 1.0}, {"mouth_closed_silent": 0.5}])[
+        "mouth_closed_silent"] == pytest.approx(0.75)
 
 
 def test_summarize_ignores_nan_and_goals_say_met_or_not_measured():

@@ -21,6 +21,7 @@ k at frame t; the wrists are 4 (right) and 7 (left); v(t) = p(t+1) - p(t).
 | smoothness | ratio | mean_{t,w} abs(p_w(t+1) - 2 p_w(t) + p_w(t-1)) / mean_{t,w} abs(v_w(t)) |
 | lip_gap_mean | px at SW 320 | mean_t abs(p87 - p91) x 320 / SW (inner-lip centres) |
 | mouth_closed_silent | 0..1 | fraction of silent frames with the lip gap under 3 px at SW 320 |
+| silent_frames | frames | silent frames with both lips produced (summaries weigh the mouth by it) |
 | lip_energy_r | r | Pearson r of abs(p87 - p91) and the frame RMS |
 | beat_z | z | (S - mean S_shift) / std S_shift, S the wrist-beat score below |
 | diversity | px | mean over pairs of takes of mean abs(p_i - p_j) over points produced in both |
@@ -66,9 +67,12 @@ UNITS = {  # key: (unit, format)
     "bone_cv_fore": ("%", "{:.1f}"), "shoulder_cv": ("%", "{:.1f}"),
     "smoothness": ("ratio", "{:.2f}"), "lip_gap_mean": ("px @ SW 320", "{:.1f}"),
     "mouth_closed_silent": ("0..1", "{:.2f}"), "lip_energy_r": ("r", "{:.2f}"),
-    "beat_z": ("z", "{:.2f}"), "diversity": ("px", "{:.1f}"),
+    "silent_frames": ("frames", "{:.0f}"), "beat_z": ("z", "{:.2f}"), "diversity": ("px", "{:.1f}"),
 }
-AUDIO_KEYS = ("mouth_closed_silent", "lip_energy_r", "beat_z")
+# Fractions of frames pooled over clips by their frame counts, not averaged clip by clip: a
+# recording with 9 silent frames must not weigh as much as one with 151.
+POOLED = {"mouth_closed_silent": "silent_frames"}
+AUDIO_KEYS = ("mouth_closed_silent", "silent_frames", "lip_energy_r", "beat_z")
 
 # The paper's released model generating 20 s for Oliver, measured by us with these formulas.
 OLIVER = {
@@ -237,6 +241,7 @@ def _audio_measures(p: np.ndarray, sw: float, audio, fps: float, sample_rate: in
     counted = silent & np.isfinite(gap * LIP_SW / sw)
     return {
         "mouth_closed_silent": float(closed[counted].mean()) if counted.any() else math.nan,
+        "silent_frames": int(counted.sum()),
         "lip_energy_r": _corr(gap, rms),
         "beat_z": _beat_z(p[:, _BODY][:, [2, 5]], wave, fps),
     }
@@ -281,12 +286,19 @@ def diversity(takes) -> float:
 
 
 def summarize(per_clip) -> dict:
-    """Mean of each measure over clips, NaN-ignoring (NaN where no clip has a value)."""
+    """Mean of each measure over clips, NaN-ignoring (NaN where no clip has a value); the
+    fractions of POOLED are weighted by their clips' frame counts."""
     per_clip = list(per_clip)
     if not per_clip:
         raise ValueError("summarize: no clips to summarise")
     keys = list(dict.fromkeys(k for row in per_clip for k in row))
-    return {k: _mean([row.get(k, math.nan) for row in per_clip]) for k in keys}
+    out = {k: _mean([row.get(k, math.nan) for row in per_clip]) for k in keys}
+    for key, count in POOLED.items():
+        pairs = [(row.get(key, math.nan), row.get(count, math.nan)) for row in per_clip]
+        pairs = np.array([(v, n) for v, n in pairs if math.isfinite(v) and math.isfinite(n)])
+        if len(pairs) and pairs[:, 1].sum() > 0:
+            out[key] = float((pairs[:, 0] * pairs[:, 1]).sum() / pairs[:, 1].sum())
+    return out
 
 
 def check_goals(summary: dict) -> list:
