@@ -146,6 +146,13 @@ def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path)
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
         if pa.dtype.is_floating_point and "running" not in name:  # BN stats move without lr
             assert torch.allclose(pa, pb, atol=1e-6), name
+    # the weights' step is recorded: a first run killed after logging past its last
+    # checkpoint, or resumed later, must not change what the fine-tune says it started from
+    assert read_config(second)["init_step"] == 4
+    with open(first / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"step": 9, "epoch": 9, "time": 99.0, "loss": 1.0}) + "\n")
+    from gesturegen.train.export import _run_summary
+    assert _run_summary(second, read_config(second), {})[0]["init"]["steps"] == 4
     # a fine-tuning run resumes from its own weights and still says where it started
     train(TrainOptions(resume=str(second), steps=2, quiet=True))
     _, _, extras = load_run(second)

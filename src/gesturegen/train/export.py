@@ -270,9 +270,11 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
     if options.get("motion_gan"):
         training["discriminator"] = {"weight": options["motion_gan"],
                                      "on": options.get("gan_on", "motion")}
-    if options.get("init"):  # fine-tuned: say what it started from
+    if options.get("init"):  # fine-tuned: say what it started from (the step of its weights:
+        # the init run's last checkpoint then, not its last logged step)
         try:
-            first, _ = _run_summary(options["init"], read_config(options["init"]), {})
+            first, _ = _run_summary(options["init"], read_config(options["init"]),
+                                    {"step": config.get("init_step")})
         except (OSError, ValueError, KeyError):
             first = {}
         training["init"] = {"run": os.path.basename(os.path.normpath(options["init"])),

@@ -131,16 +131,18 @@ def _state(net, optimizers, noise, vae, gan=None) -> dict:
     return state
 
 
-def _init_from(run_dir, model) -> None:
+def _init_from(run_dir, model) -> int:
     """Start `model` from another run's last weights (its templates, optimiser state and
-    step are not taken: this is a new run)."""
+    step are not taken: this is a new run); returns the step those weights are from."""
     path = runs.last_checkpoint(run_dir)
+    state = runs.load_checkpoint(path)
     try:
-        model.load_state_dict(runs.load_checkpoint(path)["model"])
+        model.load_state_dict(state["model"])
     except (KeyError, RuntimeError) as e:
         raise ValueError(f"--init {run_dir}: its weights do not fit this run's model (same "
                          f"recipe family, preset, norm and template dim needed; "
                          f"{str(e).splitlines()[0]})") from e
+    return int(state.get("step", 0))
 
 
 def _restore(path, net, optimizers, noise, gan=None) -> int:
@@ -223,8 +225,7 @@ class _Trainer:
             torch.distributed.barrier()
         o, self.device = self.o, dist.device
         self.net, model, self.vae, vae_cfg = _build(o, self.train_set, stats)
-        if o.init and not o.resume:
-            _init_from(o.init, model)
+        init_step = _init_from(o.init, model) if o.init and not o.resume else None
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
         self.gan = (MotionGAN(o.preset, o.motion_gan, o.lr, self.device, o.gan_on)
@@ -243,6 +244,8 @@ class _Trainer:
             config = run_config(o, stats, self.train_set, self.val_set, model,
                                 num_parameters(model), vae_cfg)
             config["processes"] = dist.world
+            if init_step is not None:  # the init run may go on; these weights stay this step's
+                config["init_step"] = init_step
             os.makedirs(o.out, exist_ok=True)
             runs.write_json(runs.config_path(o.out), config)
         self.wrapped = self.net
