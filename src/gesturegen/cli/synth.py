@@ -104,8 +104,10 @@ def _check_target(src: str, target, num_samples: int) -> list:
 @click.option("--model", default="default", show_default=True, metavar="NAME|DIR",
               help="Model name (bundled, in $GESTUREGEN_MODELS or the user data folder; "
                    "see `gesturegen info`) or a model bundle folder.")
-@click.option("--seed", type=click.IntRange(min=0), help="Sample the template from N(0, I) "
-              "with this seed [default: 0].")
+@click.option("--seed", type=click.IntRange(min=0),
+              help="Draw the template with this seed, as the model's template.seed_sampling "
+                   "says: one of its learned templates, a Gaussian fitted to them, or "
+                   "N(0, I) [default: 0].")
 @click.option("--template", type=int, metavar="K", help="Use learned template K.")
 @click.option("--template-mix", metavar="K:W,K:W",
               help="Weighted mix of learned templates (weights are normalised to sum 1).")
