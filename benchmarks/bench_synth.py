@@ -135,6 +135,11 @@ def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
     return rows
 
 
+# What no change inside gesturegen can cut from a cold start: the interpreter and the
+# third-party imports every `synth` needs (numpy, onnxruntime, click, soundfile).
+FLOOR_IMPORTS = "import numpy, onnxruntime, click, soundfile"
+
+
 def compile_package() -> None:
     """Byte-compile gesturegen where it is imported from, as `pip install` does: an editable
     checkout run with PYTHONDONTWRITEBYTECODE would otherwise compile its sources at every
@@ -258,7 +263,8 @@ def main(argv=None) -> None:
             "json_fp32": synth + [str(w / "o32.json"), "--model", str(bundles["none"])],
             "json_default": synth + [str(w / "od.json")],
             "mp4_int8": synth + [str(w / "o8.mp4"), "--model", str(bundles["int8"])],
-            "mp4_default": synth + [str(w / "od.mp4")]}
+            "mp4_default": synth + [str(w / "od.mp4")],
+            "floor": [sys.executable, "-c", FLOOR_IMPORTS]}
     if not a.skip_demo:
         cmds.update(demo_kp=demo + [str(w / "demo.npz")], demo_mp4=demo + [str(w / "demo.mp4")])
     compile_package()  # once, before every cold run (the batch row's too)
@@ -282,6 +288,7 @@ def main(argv=None) -> None:
           f"{cold['demo_mp4']:.2f} s |")
     print(f"| -> JSON / MP4, bundled default model | {cold['json_default']:.2f} s / "
           f"{cold['mp4_default']:.2f} s | |")
+    print(f"| floor: python + `{FLOOR_IMPORTS}` | {cold['floor']:.2f} s | |")
     print(f"| render 1280x720 + AAC, 300 frames | {fps:.0f} frames/s | |")
     if not a.skip_batch:
         batch_row(bundles["int8"], a.work)
