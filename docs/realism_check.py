@@ -3,8 +3,10 @@
     python docs/realism_check.py --model default speech1.wav [speech2.flac ...] [--json out]
         [--speaker xing]
 
-For each recording: the realism measures of seed 0's take (gesturegen.realism) and the seed
-diversity over --seeds takes; then, over all of them, the goals of realism.GOALS met or not,
+For each recording: the realism measures of seed 0's take (gesturegen.realism, the take
+`gesturegen synth` gives by default) and the seed diversity over --seeds takes; then, over all
+of them, the goals of realism.GOALS met or not, beside the same goals on the measures averaged
+over the --seeds takes (a single take's beat z or mouth is one draw of a noisy figure),
 and the canvas and clip-end checks: no produced point off the canvas for 12 evenly spaced
 learned templates or any seed, the last frames' wrist speed against the clip's median, and a
 still body with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
@@ -74,13 +76,16 @@ def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12
     for path in paths:
         wave = load_audio(path)
         takes = [model.synthesize(wave, seed=s)[0] for s in range(seeds)]
-        m = realism.measures(takes[0], audio=wave)
+        per_take = [realism.measures(t, audio=wave) for t in takes]
+        m = dict(per_take[0])
         m["diversity"] = realism.diversity(takes)
         m["end_jerk"] = max(end_jerk(t) for t in takes)
         m["end_speed"] = max(end_speed(t) for t in takes)
         m["end_rank"] = float(np.mean([end_rank(t) for t in takes]))
+        every = realism.summarize(per_take)
+        every["diversity"] = m["diversity"]
         report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,
-                                     "measures": m})
+                                     "measures": m, "seeds_mean": every})
         report["off_canvas"][f"{path} seeds"] = sum(off_canvas(t, canvas) for t in takes)
     n = 0 if model.templates is None else len(model.templates)
     wave = load_audio(paths[0])
@@ -94,11 +99,12 @@ def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12
     gap = np.linalg.norm(kp[:, 87, :2] - kp[:, 91, :2], axis=-1) * 320.0 / sw
     report["silence"] = {"wrist_speed": float(wrist_speed(kp).mean() / sw * 100),
                          "mouth_closed": float((gap < 3.0).mean())}
-    summary = realism.summarize([r["measures"] for r in report["recordings"]])
-    long = [r["measures"]["beat_z"] for r in report["recordings"] if r["seconds"] >= 60]
-    summary["beat_z"] = float(np.mean(long)) if long else math.nan  # goal: a minute or more
-    report["summary"] = summary
-    report["goals"] = realism.check_goals(summary)
+    for key, name in (("measures", ""), ("seeds_mean", "_seeds_mean")):
+        summary = realism.summarize([r[key] for r in report["recordings"]])
+        long = [r[key]["beat_z"] for r in report["recordings"] if r["seconds"] >= 60]
+        summary["beat_z"] = float(np.mean(long)) if long else math.nan  # goal: a minute or more
+        report["summary" + name] = summary
+        report["goals" + name] = realism.check_goals(summary)
     return report
 
 
@@ -140,9 +146,13 @@ def main(argv=None) -> None:
         rows[f"speaker {args.speaker}"] = report["speaker"]
     rows["Oliver"] = realism.OLIVER
     print(realism.format_table(rows))
-    print("\ngoals (recordings averaged; beat_z over recordings of a minute or more):")
-    for key, value, goal, met in report["goals"]:
-        print(f"  {key:20s} {value:8.3f}  {goal:8s} {'-' if met is None else 'yes' if met else 'NO'}")
+    print("\ngoals (recordings averaged, the mouth pooled over silent frames; beat_z over "
+          "recordings of a minute or more):")
+    print(f"  {'':20s} {'seed 0':>8s}  {'':8s} {'':3s}  {f'seeds 0-{args.seeds - 1}':>10s}")
+    mark = lambda met: "-" if met is None else "yes" if met else "NO"  # noqa: E731
+    for (key, value, goal, met), (_, v_all, _, m_all) in zip(report["goals"],
+                                                              report["goals_seeds_mean"]):
+        print(f"  {key:20s} {value:8.3f}  {goal:8s} {mark(met):3s}  {v_all:10.3f} {mark(m_all)}")
     bad = {k: v for k, v in report["off_canvas"].items() if v}
     print(f"off-canvas points: {sum(report['off_canvas'].values())} ({bad or 'none'})")
     jerk = max(r["measures"]["end_jerk"] for r in report["recordings"])
