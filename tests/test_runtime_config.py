@@ -96,4 +96,6 @@ def test_model_card_lists_the_facts():
                    "max abs diff 3.0e-05", "generator.onnx, model.json"):
         assert needle in text
     assert "| training: nested x | 1 |" in text  # nested entries flat, never a dict's repr
+    assert f"| template | {cfg.template_kind}, dim {cfg.template_dim}" in text
+    assert f"seeds: {cfg.seed_sampling} |" in text
     assert "{" not in text

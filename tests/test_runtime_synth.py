@@ -200,6 +200,7 @@ def test_cli_openpose_folder_and_info(tmp_path):
     assert len(list(out.glob("frames_*_keypoints.json"))) == 20000 * 15 // SR
     res = CliRunner().invoke(main, ["info", str(TINY)])
     assert res.exit_code == 0 and "preset tiny" in res.output and "20 learned" in res.output
+    assert "seeds: normal" in res.output  # where --seed draws: the fixture's model.json says
 
 
 def test_runtime_and_cli_import_without_torch(tmp_path):

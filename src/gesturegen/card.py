@@ -5,13 +5,20 @@ from __future__ import annotations
 from gesturegen.config import ModelConfig
 
 
+def template_summary(cfg: ModelConfig) -> str:
+    """'vae, dim 32, 2400 learned, seeds: learned' (or 'none'), for the card and `info`."""
+    if cfg.template_kind == "none":
+        return "none"
+    return (f"{cfg.template_kind}, dim {cfg.template_dim}, {cfg.num_templates} learned, "
+            f"seeds: {cfg.seed_sampling}")
+
+
 def model_card(cfg: ModelConfig, sizes: dict | None = None) -> str:
     """README.md of a bundle: the facts model.json holds, as a model card to complete."""
     t = cfg.training or {}
     size = sum((sizes or {}).values())
     rows = [("name", cfg.name), ("preset", cfg.preset), ("norm", cfg.norm),
-            ("template", f"{cfg.template_kind}, dim {cfg.template_dim}, "
-                         f"{cfg.num_templates} learned"),
+            ("template", template_summary(cfg)),
             ("pose form", "hierarchical" if cfg.hierarchical else "global"),
             ("weights", cfg.quantize if cfg.quantize != "none" else "fp32"),
             ("size on disk", f"{size / 1e6:.1f} MB" if sizes else "?")]

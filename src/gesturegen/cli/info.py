@@ -11,9 +11,10 @@ from gesturegen.cli.options import verbosity
 
 
 def _describe(name: str, cfg, folder: Path) -> str:
+    from gesturegen.card import template_summary  # lazily, as the command's other imports
+
     size = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
-    tpl = (f"{cfg.template_kind} templates, dim {cfg.template_dim}, {cfg.num_templates} learned"
-           if cfg.template_kind != "none" else "no template")
+    tpl = f"templates {template_summary(cfg)}"
     weights = "fp32" if cfg.quantize in (None, "none") else cfg.quantize
     lines = [f"{name}: preset {cfg.preset}, {tpl}, {weights} weights, {size / 1e6:.1f} MB",
              f"  in {folder}"]
