@@ -3,8 +3,10 @@
     python benchmarks/bench_synth.py [--work DIR] [--speech DIR] [--repeat N] [--hour-minutes M]
 
 Rows: audio -> keypoints for 24 s of real speech with the paper-size generator (random
-weights, seed 0) in torch eager (the reference's route: the network in torch), in
-gesturegen's onnxruntime runtime (fp32 and int8), keypoint difference to fp32 torch at 720p;
+weights, seed 0) in torch eager (the reference's route: the network in torch; with glibc's
+default heap, and with one that keeps its memory, torch's best case, which the goals use), in
+gesturegen's onnxruntime runtime (fp32 and int8), each route in a process of its own
+(benchmarks/time_route.py), keypoint difference to fp32 torch at 720p;
 cold `gesturegen synth` of 10.8 s to JSON and to MP4, whole process, beside the paper's demo
 route (benchmarks/demo_route.py, a faithful reimplementation); render frames/s; peak RSS of
 an hour to NPZ, JSON and MP4; then every goal of the speed issue, met or not. int8 is
@@ -104,34 +106,35 @@ def best(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def engine_rows(bundles: dict, repeat: int, wave: np.ndarray) -> list:
-    import torch
+# glibc settings that keep freed memory in the heap, so torch's large activations are not
+# returned to the system and page-faulted back at every pass: torch eager's best case here.
+WARM_HEAP = {"MALLOC_TRIM_THRESHOLD_": str(1 << 30), "MALLOC_TOP_PAD_": str(1 << 29),
+             "MALLOC_MMAP_THRESHOLD_": str(1 << 25)}
 
-    from gesturegen import audio, runtime
-    from gesturegen.runtime import Model
-    from gesturegen.skeleton import model_space_to_keypoints
 
-    frames = audio.num_frames(len(wave))
-    fp32, int8 = Model(bundles["none"]), Model(bundles["int8"])
-    vec = fp32.resolve_template(seed=0)[0]
-    gen = bundles["generator"]
-
-    edge = runtime.EDGE_FRAMES  # the runtime's pass: the input mirrored past both ends
-
-    def torch_route():
-        heard = np.pad(wave[:frames * SR // 15], edge * SR // 15, mode="reflect")
-        mel = torch.from_numpy(audio.mel_spectrogram(heard))[None]
-        with torch.no_grad():
-            poses = gen(mel, frames + 2 * edge, torch.from_numpy(vec)[None]).numpy()[0]
-        return model_space_to_keypoints(poses[edge:edge + frames], fp32.config)
-
-    ref = torch_route()
-    rows = [("torch eager fp32 (reference route)", best(torch_route, repeat), 0.0, 0.0)]
-    for label, m in (("onnxruntime fp32", fp32), ("onnxruntime int8 (static QDQ)", int8)):
-        kp, _ = m.synthesize(wave, template=vec)
+def engine_rows(bundles: dict, repeat: int, audio_path: Path, seconds: float,
+                work: Path) -> list:
+    """(label, median s, mean px, max px vs torch) per route, each timed in a process of its
+    own (benchmarks/time_route.py says why); the px against torch with the warm heap."""
+    script = str(Path(__file__).with_name("time_route.py"))
+    routes = [("torch eager fp32, glibc's default heap", "torch", bundles["none"], {}),
+              ("torch eager fp32, a heap that keeps its memory (reference route)", "torch",
+               bundles["none"], WARM_HEAP),
+              ("onnxruntime fp32", "onnx", bundles["none"], {}),
+              ("onnxruntime int8 (static QDQ)", "onnx", bundles["int8"], {})]
+    timed = []
+    for k, (label, route, bundle, env) in enumerate(routes):
+        out = work / f"route{k}.npy"
+        res = subprocess.run([sys.executable, script, route, str(bundle), str(bundles["weights"]),
+                              str(audio_path), str(seconds), str(repeat), str(out)],
+                             env={**os.environ, **env}, check=True, capture_output=True,
+                             text=True)
+        timed.append((label, float(res.stdout.split()[-1]), np.load(out)))
+    ref = timed[1][2]
+    rows = []
+    for label, t, kp in timed:
         d = np.linalg.norm(kp[..., :2] - ref[..., :2], axis=-1)
-        rows.append((label, best(lambda: m.synthesize(wave, template=vec), repeat),
-                     float(d.mean()), float(d.max())))
+        rows.append((label, t, float(d.mean()), float(d.max())))
     return rows
 
 
@@ -252,7 +255,7 @@ def main(argv=None) -> None:
 
     bundles = make_bundles(a.work, a.speech)
     speech, _ = read_wave(SPEECH)
-    rows = engine_rows(bundles, a.repeat, speech[:24 * SR])
+    rows = engine_rows(bundles, a.repeat, SPEECH, 24.0, a.work)
     short = a.work / "speech10_8.wav"
     sf.write(short, speech[:int(10.8 * SR)], SR)
     synth = [sys.executable, "-m", "gesturegen", "-q", "synth", str(short), "-o"]
@@ -274,9 +277,10 @@ def main(argv=None) -> None:
           f"{torch.get_num_threads()} torch threads; paper-size generator (7,075,122 params), "
           f"random weights; {SPEECH.name}; int8 calibrated on "
           f"{', '.join(bundles['calibration'])}; median of {a.repeat}\n")
-    t_torch = rows[0][1]
-    print("| audio -> keypoints, 24 s real speech | time | speed-up vs torch | "
-          "vs torch fp32 px mean / max (720p) |\n|---|---|---|---|")
+    t_torch = rows[1][1]  # the goals are judged against torch's best case
+    print("| audio -> keypoints, 24 s real speech, each in its own process | time | "
+          "speed-up vs torch (warm heap) | vs torch fp32 px mean / max (720p) |\n"
+          "|---|---|---|---|")
     for label, t, mean_px, max_px in rows:
         print(f"| {label} | {t * 1000:.0f} ms | {t_torch / t:.2f}x | {mean_px:.3f} / "
               f"{max_px:.3f} |")
@@ -301,10 +305,12 @@ def main(argv=None) -> None:
                   f"({frames} frames, {wall:.0f} s) | |")
     g = GOALS
     print("\n| goal | measured | limit | |\n|---|---|---|---|")
-    print(goal_line("fp32 speed-up vs torch eager", t_torch / rows[1][1], g["fp32_x"], "x", True))
-    print(goal_line("fp32 mean px vs torch (\"0 px\")", rows[1][2], g["fp32_px"], "px"))
-    print(goal_line("int8 speed-up vs torch eager", t_torch / rows[2][1], g["int8_x"], "x", True))
-    print(goal_line("int8 mean px vs torch at 720p", rows[2][2], g["int8_px"], "px"))
+    for kind, row in (("fp32", rows[2]), ("int8", rows[3])):
+        print(goal_line(f"{kind} speed-up vs torch eager, warm heap (default heap: "
+                        f"{rows[0][1] / row[1]:.2f}x)", t_torch / row[1], g[f"{kind}_x"], "x",
+                        True))
+    print(goal_line("fp32 mean px vs torch (\"0 px\")", rows[2][2], g["fp32_px"], "px"))
+    print(goal_line("int8 mean px vs torch at 720p", rows[3][2], g["int8_px"], "px"))
     print(goal_line("cold 10.8 s -> JSON, paper size int8", cold["json_int8"],
                     g["cold_json_paper"], "s"))
     print(goal_line("cold 10.8 s -> JSON, default", cold["json_default"],

@@ -166,3 +166,44 @@ def test_init_starts_a_new_run_from_another_runs_weights(tiny_speaker, tmp_path)
     shutil.rmtree(first / "checkpoints")  # a resume needs its own weights, not the start's
     train(TrainOptions(resume=str(second), steps=3, quiet=True))
     assert load_run(second)[2]["step"] == 3
+
+
+def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tmp_path):
+    from gesturegen import audio
+    from gesturegen.config import ModelConfig
+    from gesturegen.runtime import load_model
+    from gesturegen.train.export import export_run
+
+    vae, gen, bundle = tmp_path / "vae", tmp_path / "gen", tmp_path / "bundle"
+    train(opts(tiny_speaker, vae, recipe="vae", steps=2))
+    train(opts(tiny_speaker, gen, recipe="sdt-vae", vae=str(vae), steps=3))
+    export_run(gen, bundle)
+    tuned = tmp_path / "tuned"  # lr ~0: the fine-tune's weights stay the bundle's
+    train(opts(tiny_speaker, tuned, recipe="sdt-vae", vae=str(bundle), init=str(bundle),
+               frame_energy=True, steps=1, lr=1e-12))
+    config, model, extras = load_run(tuned)
+    assert config["model"]["frame_energy"] and model.frame_energy and config["init_step"] == 3
+    assert config["vae"]["model"] == str(bundle) and config["vae"]["preset"] == "tiny"
+    # the bundle's VAE (its batch norms folded at export, unfolded here) gives the templates
+    # the VAE run gave, and the energy inputs start at zero: the model it came from
+    np.testing.assert_allclose(extras["templates"], load_run(gen)[2]["templates"], atol=1e-4)
+    assert float(model.unet.e0.conv.weight.detach()[:, -2:].abs().max()) < 1e-9
+    wave = np.random.default_rng(0).standard_normal(audio.CLIP_SAMPLES).astype(np.float32)
+    frames = audio.num_frames(len(wave))
+    mel = audio.mel_spectrogram(wave * 0.1)[None]
+    code = extras["templates"][:1]
+    with torch.no_grad():
+        ours = model(torch.from_numpy(mel), frames, torch.from_numpy(code)).numpy()
+    runtime = load_model(bundle)._generator.run(
+        ["poses"], {"mel": mel, "num_frames": np.array([frames]), "template": code})[0]
+    np.testing.assert_allclose(ours, runtime, atol=1e-3)
+    export_run(tuned, tmp_path / "tuned_bundle")  # the energy path exports, and says whence
+    card = ModelConfig.load(tmp_path / "tuned_bundle" / "model.json")
+    assert card.training["init"] == {"model": "bundle", "recipe": "sdt-vae", "steps": 3,
+                                     "wall_time_s": card.training["init"]["wall_time_s"]}
+    assert "after 3 steps of model bundle" in card.description
+    with pytest.raises(ValueError, match="known"):  # a name that is no model
+        train(opts(tiny_speaker, tmp_path / "x", recipe="sdt-vae", vae=str(bundle),
+                   init="no-such-model"))
+    with pytest.raises(ValueError, match="--frame-energy goes with"):
+        train(opts(tiny_speaker, tmp_path / "y", recipe="vae", frame_energy=True))

@@ -1,5 +1,6 @@
 """The SDT generator and template VAE: paper-size parameter counts, shapes, norms, presets."""
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -84,3 +85,33 @@ def test_reference_keys_map_by_prefix():
     vae_keys = set(build_template_vae("sdt").state_dict())
     assert reference_key("module.ae.encoder.blocks.6.norm.running_var", "vae") in vae_keys
     assert reference_key("module.ae.decoder.d5.conv.weight", "vae") in vae_keys
+
+
+def test_frame_energy_follows_loudness_at_the_frame_rate():
+    from gesturegen import audio
+    from gesturegen.train.models import frame_energy
+
+    t = np.arange(2 * audio.SAMPLE_RATE) / audio.SAMPLE_RATE
+    wave = (0.3 * np.sin(2 * np.pi * 220 * t)).astype(np.float32)
+    wave[16000:16000 + 1067] = 0  # a 67 ms gap, one frame, 1 s in
+    frames = audio.num_frames(len(wave))
+    e = frame_energy(torch.from_numpy(audio.mel_spectrogram(wave))[None], frames)[0]
+    assert e.shape == (2, frames) and torch.isfinite(e).all()
+    gap = int(16533 * 15 / audio.SAMPLE_RATE)  # the frame at the gap's middle
+    for channel in e:  # both dip at the gap, against the tone's frames around it
+        assert channel[gap] < channel[gap - 4] - 0.2 and channel[gap] < channel[gap + 4] - 0.2
+    assert e[1].max() == pytest.approx(1.0)  # the loudest frame is 1 in the relative channel
+    quiet = frame_energy(torch.from_numpy(audio.mel_spectrogram(wave * 0.1))[None], frames)[0]
+    assert float((quiet[0] - e[0]).mean()) < -0.1  # 20 dB down: the fixed-level one falls...
+    torch.testing.assert_close(quiet[1], e[1], atol=2e-3, rtol=0)  # ...the relative one stays
+
+
+def test_frame_energy_adds_two_unet_inputs_and_nothing_else():
+    plain, energy = build_generator("tiny"), build_generator("tiny", frame_energy=True)
+    a, b = plain.state_dict(), energy.state_dict()
+    assert a.keys() == b.keys()
+    changed = [k for k in a if a[k].shape != b[k].shape]
+    assert changed == ["unet.e0.conv.weight"]
+    assert b[changed[0]].shape[1] == a[changed[0]].shape[1] + 2
+    out = energy.eval()(torch.rand(1, 80, MEL_FRAMES), 64, torch.randn(1, 32))
+    assert out.shape == (1, 64, 2, 121) and torch.isfinite(out).all()

@@ -9,6 +9,8 @@ import subprocess
 import sys
 import tempfile
 import threading
+from functools import lru_cache
+
 import numpy as np
 
 # The front end's facts live in gesturegen.frontend; re-exported here, where callers and the
@@ -52,12 +54,26 @@ def validate_wave(wave, name: str = "audio") -> np.ndarray:
     return wave
 
 
+@lru_cache(maxsize=1)
 def ffmpeg_exe() -> str:
-    """Path of the ffmpeg binary that imageio-ffmpeg ships (no system ffmpeg needed)."""
+    """Path of the ffmpeg binary that imageio-ffmpeg ships (no system ffmpeg needed).
+
+    Its shipped binary is taken where it is, as imageio-ffmpeg's own lookup would find it
+    first, without the `ffmpeg -version` run that lookup starts with (15-20 ms of every cold
+    MP4); $IMAGEIO_FFMPEG_EXE, or anything unusual, goes through imageio-ffmpeg itself."""
     try:
         import imageio_ffmpeg  # runtime dependency, only needed for what libsndfile cannot read
     except ImportError as e:
         raise RuntimeError("imageio-ffmpeg is not installed; pip install imageio-ffmpeg") from e
+    try:
+        from imageio_ffmpeg._definitions import FNAME_PER_PLATFORM, get_platform
+
+        shipped = os.path.join(os.path.dirname(imageio_ffmpeg.__file__), "binaries",
+                               FNAME_PER_PLATFORM[get_platform()])
+        if not os.environ.get("IMAGEIO_FFMPEG_EXE") and os.access(shipped, os.X_OK):
+            return shipped
+    except (ImportError, KeyError, AttributeError):  # another layout: ask imageio-ffmpeg
+        pass
     try:
         return imageio_ffmpeg.get_ffmpeg_exe()
     except RuntimeError as e:

@@ -131,8 +131,11 @@ def _write_all(pipe, full: queue.Queue, free: queue.Queue, failed: list) -> None
 def encode(cmd: list, kp, drawer: Drawer, progress: bool, label: str) -> None:
     """Run ffmpeg `cmd` reading raw I420 frames on stdin, one per pose in `kp`; the poses are
     drawn on this thread while a writer thread feeds the pipe."""
-    from tqdm import tqdm  # lazily: only a shown progress bar needs it
+    poses = kp
+    if progress:
+        from tqdm import tqdm  # lazily, and only for a shown bar: its import costs ~16 ms
 
+        poses = tqdm(kp, file=sys.stderr, unit="frame", desc="render", leave=False, delay=1.0)
     free, full, failed = queue.Queue(), queue.Queue(), []
     for _ in range(IN_FLIGHT):
         free.put(drawer.new_frame())
@@ -144,8 +147,7 @@ def encode(cmd: list, kp, drawer: Drawer, progress: bool, label: str) -> None:
                                   daemon=True)
         writer.start()
         try:
-            for pose in tqdm(kp, disable=not progress, file=sys.stderr, unit="frame",
-                             desc="render", leave=False, delay=1.0):
+            for pose in poses:
                 if failed:
                     break  # ffmpeg died; its exit status and stderr below say why
                 frame = free.get()

@@ -38,7 +38,8 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @click.option("--template-dim", type=int, default=32, show_default=True,
               help="Size of the template vector (the paper's 32).")
 @click.option("--vae", type=click.Path(file_okay=False), default=None,
-              help="A `--recipe vae` run whose mu are the fixed templates (sdt-vae).")
+              help="A `--recipe vae` run whose mu are the fixed templates (sdt-vae), or a "
+                   "model with a template VAE (a bundle folder or a name such as default).")
 @click.option("--motion-gan", type=click.FloatRange(min=0), default=None,
               help="Weight of the Speech2Gesture motion discriminator (LSGAN) on an SDT "
                    "generator recipe; 0 is off [default: 0.1 for s2g, else off].")
@@ -89,14 +90,20 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
               help="sdt-vae: add Gaussian noise of this many template std to each clip's "
                    "template while training (the generator leans less on the template).")
 @click.option("--init", type=click.Path(file_okay=False), default=None,
-              help="Start the model from this run's last weights (fine-tuning; a new run).")
+              help="Start the model from this run's last weights, or from a model's "
+                   "generator (a bundle folder or a name such as default; fine-tuning, a "
+                   "new run).")
+@click.option("--frame-energy", is_flag=True,
+              help="SDT generators: give the UNet the mel's loudness at the frame rate "
+                   "beside the audio encoder's features (a gesturegen addition; --init "
+                   "from a model without it starts with zero weights there).")
 @verbosity
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
           energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
-          template_noise, init):
+          template_noise, init, frame_energy):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -119,7 +126,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
         speed_loss=speed_loss, lip_gap_loss=lip_gap_loss,
         kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss,
-        template_noise=template_noise, init=init,
+        template_noise=template_noise, init=init, frame_energy=frame_energy,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

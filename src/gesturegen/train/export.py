@@ -29,7 +29,7 @@ from gesturegen.train.onnx_check import (EXPORT_FRAMES, OPSET, PARITY_TOL, examp
                                          onnx_export, onnx_export_traced, parity, parity_limit,
                                          vae_parity)
 from gesturegen.train.quantize import quantize_in_place
-from gesturegen.train.runs import load_run, read_config, read_metrics
+from gesturegen.train.runs import is_bundle, load_run, read_config, read_metrics
 
 # Shortest num_frames the graph is exported for: the runtime pads shorter audio to a 64-frame
 # clip, and promising torch.export as much lets it prove every UNet level (down to F / 32)
@@ -272,16 +272,25 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
                                      "on": options.get("gan_on", "motion")}
     if options.get("init"):  # fine-tuned: say what it started from (the step of its weights:
         # the init run's last checkpoint then, not its last logged step)
+        init = options["init"]
         try:
-            first, _ = _run_summary(options["init"], read_config(options["init"]),
-                                    {"step": config.get("init_step")})
+            first = (ModelConfig.load(os.path.join(init, CONFIG_FILE)).training or {}
+                     if is_bundle(init) else _run_summary(init, read_config(init),
+                                                          {"step": config.get("init_step")})[0])
         except (OSError, ValueError, KeyError):
             first = {}
-        training["init"] = {"run": os.path.basename(os.path.normpath(options["init"])),
+        training["init"] = {"model" if is_bundle(init) else "run":
+                            os.path.basename(os.path.normpath(init)),
                             **{k: first.get(k) for k in ("recipe", "steps", "wall_time_s",
                                                            "discriminator") if first.get(k)}}
     metrics = {"val_l1": vals[-1]["val_l1"]} if vals else {}
     return training, metrics
+
+
+def _init_words(init: dict) -> str:
+    """' after N steps of run R' (or 'of model M'): where a fine-tune started."""
+    kind = "model" if "model" in init else "run"
+    return f" after {init.get('steps')} steps of {kind} {init[kind]}"
 
 
 def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> ModelConfig:
@@ -304,8 +313,7 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
         description=f"{config.get('recipe')} generator (preset {config.get('preset')}) "
                     f"trained on speaker {training.get('speaker')}, "
                     f"{training.get('num_train_clips')} clips, {training.get('steps')} steps"
-                    + (f" after {training['init'].get('steps')} steps of run "
-                       f"{training['init']['run']}" if "init" in training else ""),
+                    + (_init_words(training["init"]) if "init" in training else ""),
         window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS, pause_seconds=TRAINED_PAUSE_SECONDS),
         training=training, metrics=metrics)
 

@@ -11,11 +11,14 @@ import time
 import torch
 from torch.utils.data import DistributedSampler
 
+from gesturegen.config import CONFIG_FILE, ModelConfig
+from gesturegen.registry import resolve_model_dir
 from gesturegen.train import data as tdata
 from gesturegen.train import runs
 from gesturegen.train.audio2body import Audio2BodyNet
 from gesturegen.train.discriminator import MotionGAN
-from gesturegen.train.models import build_generator, build_template_vae, num_parameters
+from gesturegen.train.models import (ENERGY_CHANNELS, build_generator, build_template_vae,
+                                     num_parameters)
 from gesturegen.train.moglow import MoGlowNet
 from gesturegen.train.recipes import GeneratorNet, VAENet, pixel_weights
 from gesturegen.train.setup import (DEFAULT_EPOCHS, TrainOptions, check_new_run_dir, check_options,
@@ -57,6 +60,8 @@ def _lr_factor(step: int, total: int, per_epoch: int, o: TrainOptions) -> float:
 
 def _vae_templates(o: TrainOptions, train_set):
     """The fixed templates and VAE of an sdt-vae run, checked against this run's layout."""
+    if runs.is_bundle(o.vae):
+        return _bundle_vae_templates(o, train_set)
     vae_cfg = runs.read_config(o.vae)
     where = f"--vae {o.vae}"
     if vae_cfg["recipe"] != "vae":
@@ -74,6 +79,24 @@ def _vae_templates(o: TrainOptions, train_set):
     _, vae, extras = runs.load_run(o.vae)
     info = dict(vae_cfg["model"], run=os.path.abspath(o.vae), hierarchical=o.hierarchical)
     return extras["templates"], vae, info
+
+
+@torch.no_grad()
+def _bundle_vae_templates(o: TrainOptions, train_set, batch: int = 256):
+    """A model bundle's template VAE and its mu of this run's training clips."""
+    vae = runs.bundle_vae(o.vae)
+    hierarchical = ModelConfig.load(os.path.join(o.vae, CONFIG_FILE)).hierarchical
+    if hierarchical != o.hierarchical or vae.code_dim != o.template_dim:
+        form = "hierarchical" if hierarchical else "global"
+        raise ValueError(f"--vae {o.vae}: its VAE takes {form} poses and gives "
+                         f"{vae.code_dim}-number templates; train this run the same way "
+                         f"(--global-pose, --template-dim)")
+    mu = torch.cat([vae.encoder(torch.from_numpy(train_set.poses[i:i + batch]))[0]
+                    for i in range(0, len(train_set), batch)])
+    info = {"kind": "vae", "preset": vae.preset, "norm": vae.norm, "template_dim": vae.code_dim,
+            "head": "linear" if isinstance(vae.encoder.blocks[-1], torch.nn.Conv1d)
+            else "reference", "model": os.path.abspath(o.vae), "hierarchical": hierarchical}
+    return mu.numpy(), vae, info
 
 
 def _pose_weights(o: TrainOptions, stats: dict):
@@ -96,7 +119,7 @@ def _build(o: TrainOptions, train_set, stats: dict):
         return VAENet(vae, o.kl_weight, _pose_weights(o, stats)), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
-                          template=kind)
+                          template=kind, frame_energy=o.frame_energy)
     fixed, vae, vae_cfg = (None, None, None)
     if o.recipe == "sdt-vae":
         fixed, vae, vae_cfg = _vae_templates(o, train_set)
@@ -131,18 +154,35 @@ def _state(net, optimizers, noise, vae, gan=None) -> dict:
     return state
 
 
-def _init_from(run_dir, model) -> int:
-    """Start `model` from another run's last weights (its templates, optimiser state and
-    step are not taken: this is a new run); returns the step those weights are from."""
-    path = runs.last_checkpoint(run_dir)
-    state = runs.load_checkpoint(path)
+def _init_from(source, model) -> int:
+    """Start `model` from another run's last weights, or a model bundle's generator (their
+    templates, optimiser state and step are not taken: this is a new run); returns the step
+    those weights are from. A --frame-energy model started from one without it gets zero
+    weights on the energy channels, so it starts out as the model it came from."""
+    if runs.is_bundle(source):
+        weights, step = runs.bundle_generator_state(source)
+    else:
+        state = runs.load_checkpoint(runs.last_checkpoint(source))
+        weights, step = state.get("model"), int(state.get("step", 0))
     try:
-        model.load_state_dict(state["model"])
-    except (KeyError, RuntimeError) as e:
-        raise ValueError(f"--init {run_dir}: its weights do not fit this run's model (same "
+        model.load_state_dict(_zero_new_inputs(weights, model))
+    except (AttributeError, TypeError, RuntimeError) as e:
+        raise ValueError(f"--init {source}: its weights do not fit this run's model (same "
                          f"recipe family, preset, norm and template dim needed; "
                          f"{str(e).splitlines()[0]})") from e
-    return int(state.get("step", 0))
+    return step
+
+
+def _zero_new_inputs(weights: dict, model) -> dict:
+    """`weights` with zero columns for the energy inputs (the UNet's first conv's last
+    ENERGY_CHANNELS inputs) where `model` has them and `weights` does not."""
+    key = "unet.e0.conv.weight"
+    have, want = weights.get(key) if weights else None, model.state_dict().get(key)
+    if (getattr(model, "frame_energy", False) and have is not None and want is not None
+            and have.shape[1] + ENERGY_CHANNELS == want.shape[1]):
+        pad = have.new_zeros(have.shape[0], ENERGY_CHANNELS, *have.shape[2:])
+        weights = {**weights, key: torch.cat([have, pad], dim=1)}
+    return weights
 
 
 def _restore(path, net, optimizers, noise, gan=None) -> int:
@@ -193,6 +233,14 @@ def _prepare(o: TrainOptions, dist):
     if o.resume:
         o = options_for_resume(o)
     o = recipe_defaults(o)
+    for name in ("init", "vae"):  # a model's name, such as the bundled default: its folder
+        value = getattr(o, name)
+        if value and not o.resume and not os.path.isdir(value) and "/" not in value \
+                and os.sep not in value:
+            try:
+                setattr(o, name, str(resolve_model_dir(value)))
+            except ValueError as e:
+                raise ValueError(f"--{name} {value}: no run or model folder there, and {e}") from e
     check_options(o)
     if o.init:
         o.init = os.path.abspath(o.init)  # the run records where it started from

@@ -159,10 +159,35 @@ def _pose_head(ch: int, norm: str) -> nn.Sequential:
                          nn.Conv1d(ch, POSE_CHANNELS, kernel_size=1, bias=True))
 
 
+# --frame-energy: the mel's loudness at the frame rate beside the audio encoder's features.
+# The encoder's three stride-2 blocks leave 12.5 feature steps per second (80 ms), resized to
+# 15 fps, so a one-frame (67 ms) gap between words or the frame of an onset cannot show in
+# them. Two channels: the log power against a fixed level (silence is low) and against the
+# input's loudest frame (a dip is low whatever the recording's level).
+ENERGY_CHANNELS = 2
+ENERGY_FLOOR = 1e-10  # power added before the log: below any recording's noise floor
+ENERGY_SMOOTH = 7  # mel steps (10 ms each) averaged: about a frame (6.7 steps)
+ENERGY_LEVEL = (-6.0, 6.0)  # log10 power mapped to 0 and 1 by the fixed-level channel
+ENERGY_RANGE = 6.0  # log10 units (60 dB) below the loudest frame that the relative one spans
+
+
+def frame_energy(mel, num_frames: int):
+    """(B, 80, T) power mel -> (B, 2, F) loudness at the frame rate (see ENERGY_CHANNELS)."""
+    e = torch.log10(mel.sum(dim=1, keepdim=True) + ENERGY_FLOOR)
+    e = F.avg_pool1d(e, ENERGY_SMOOTH, stride=1, padding=ENERGY_SMOOTH // 2,
+                     count_include_pad=False)
+    e = F.interpolate(e, size=num_frames, mode="linear")
+    low, high = ENERGY_LEVEL
+    level = (e - low) / (high - low)
+    relative = 1 + torch.clamp(e - e.amax(dim=2, keepdim=True), min=-ENERGY_RANGE) / ENERGY_RANGE
+    return torch.cat([level, relative], dim=1)
+
+
 class Generator(nn.Module):
     """(mel (B, 80, T), num_frames, template (B, D) | (B, D, F) | None) -> (B, F, 2, 121)."""
 
-    def __init__(self, preset="sdt", template_dim=32, norm="IN*", template="clip"):
+    def __init__(self, preset="sdt", template_dim=32, norm="IN*", template="clip",
+                 frame_energy: bool = False):
         super().__init__()
         p = get_preset(preset)
         _check_norm(norm)
@@ -172,9 +197,11 @@ class Generator(nn.Module):
             raise ValueError(f"template dim must be a positive integer, got {template_dim!r}")
         self.preset, self.norm, self.template = p.name, norm, template
         self.template_dim = template_dim if template is not None else 0
+        self.frame_energy = bool(frame_energy)
         self.audio_encoder = AudioEncoder(p, norm)
         ch = self.audio_encoder.out_channels
-        self.unet = UNet1D(ch + self.template_dim, ch, norm)
+        extra = ENERGY_CHANNELS if self.frame_energy else 0
+        self.unet = UNet1D(ch + self.template_dim + extra, ch, norm)
         self.decoder = _pose_head(ch, norm)
 
     def forward(self, mel, num_frames: int, template=None):
@@ -185,6 +212,8 @@ class Generator(nn.Module):
             if template.dim() == 2:
                 template = template.unsqueeze(2).expand(-1, -1, x.shape[-1])
             x = torch.cat([x, template.to(x.dtype)], dim=1)
+        if self.frame_energy:  # last, so a model without it loads with zero weights there
+            x = torch.cat([x, frame_energy(mel, x.shape[-1]).to(x.dtype)], dim=1)
         x = self.decoder(self.unet(x))  # (B, 242, F)
         return x.permute(0, 2, 1).reshape(x.shape[0], x.shape[2], 2, NUM_LANDMARKS)
 
@@ -252,9 +281,10 @@ class TemplateVAE(nn.Module):
         return self.decoder(code), mu, logvar
 
 
-def build_generator(preset="sdt", template_dim=32, norm="IN*", template="clip") -> Generator:
+def build_generator(preset="sdt", template_dim=32, norm="IN*", template="clip",
+                    frame_energy: bool = False) -> Generator:
     """The SDT generator; `template=None` is plain regression (no template input)."""
-    return Generator(preset, template_dim, norm, template)
+    return Generator(preset, template_dim, norm, template, frame_energy)
 
 
 def build_template_vae(preset="sdt", norm="BN", code_dim=32, head="reference") -> TemplateVAE:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+from gesturegen.config import CONFIG_FILE as BUNDLE_CONFIG  # what makes a folder a model bundle
+
 RUN_CONFIG = "config.json"  # the file that makes a folder a training run
 CHECKPOINTS = "checkpoints"  # a run's checkpoint folder
 LAST_CHECKPOINT = "last.pt"  # in it, the latest checkpoint (what --resume and --init take)
@@ -38,6 +40,7 @@ DEFAULT_LR = 1e-4  # reference TRAIN.LR (Adam, no weight decay)
 RECIPE_LR = {"audio2body": 1e-3,  # Audio2BodyDynamics --lr
              "moglow": 1.5e-3}  # StyleGestures' Adam LR (peak, after the warm-up)
 GAN_RECIPES = ("regression", "sdt-bp", "sdt-vae", "frame-bp", "s2g")  # take --motion-gan
+ENERGY_RECIPES = GAN_RECIPES  # the SDT generator's recipes take --frame-energy too
 DEFAULT_BATCH = 32  # reference TRAIN.BATCH_SIZE (global, split over processes)
 KEEP_CHECKPOINTS = 5  # step files kept besides last.pt (0 keeps all)
 
@@ -81,7 +84,8 @@ class TrainOptions:
     vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
     pose_loss: str = "l1"  # the pose L1's weighting (POSE_LOSSES)
     template_noise: float = 0.0  # sdt-vae: Gaussian noise on each template, x its per-dim std
-    init: str | None = None  # a run whose model weights start this one (fine-tuning)
+    init: str | None = None  # a run or model bundle whose weights start this one (fine-tuning)
+    frame_energy: bool = False  # SDT generators: the mel's loudness at the frame rate as input
 
 
 def recipe_defaults(o: TrainOptions) -> TrainOptions:
@@ -134,10 +138,15 @@ def check_options(o: TrainOptions) -> None:
     if o.pose_loss != "l1" and o.recipe not in POSE_LOSS_RECIPES:
         raise ValueError(f"--pose-loss goes with --recipe {', '.join(POSE_LOSS_RECIPES)}, "
                          f"not {o.recipe}")
-    if o.init and not o.resume and not os.path.isfile(os.path.join(o.init, CHECKPOINTS,
-                                                                    LAST_CHECKPOINT)):
+    if o.init and not o.resume and not (
+            os.path.isfile(os.path.join(o.init, CHECKPOINTS, LAST_CHECKPOINT))
+            or os.path.isfile(os.path.join(o.init, BUNDLE_CONFIG))):
         raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"
-                         f"{LAST_CHECKPOINT}); give a finished or interrupted run folder")
+                         f"{LAST_CHECKPOINT}) and no model bundle ({BUNDLE_CONFIG}); give a "
+                         f"finished or interrupted run folder, or a model folder")
+    if o.frame_energy and o.recipe not in ENERGY_RECIPES:
+        raise ValueError(f"--frame-energy goes with the SDT generator recipes "
+                         f"({', '.join(ENERGY_RECIPES)}), not {o.recipe}")
     if o.gan_on not in GAN_INPUTS:
         raise ValueError(f"--gan-on takes {' or '.join(GAN_INPUTS)}, not {o.gan_on!r}")
     if o.precision not in ("fp32", "bf16"):

@@ -9,11 +9,13 @@ import re
 import numpy as np
 import torch
 
+from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
+                               ModelConfig)
 from gesturegen.train.audio2body import build_audio2body
 from gesturegen.train.models import build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
-from gesturegen.train.options import (CHECKPOINTS, LAST_CHECKPOINT, RECIPES,  # noqa: F401
-                                      RUN_CONFIG, TEMPLATE_KIND)
+from gesturegen.train.options import (CHECKPOINTS, LAST_CHECKPOINT, PRESET_WIDTHS,  # noqa: F401
+                                      RECIPES, RUN_CONFIG, TEMPLATE_KIND)
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -69,7 +71,78 @@ def build_model(config: dict):
                                   head=m.get("head", "reference"))
     template = {"none": None, "frame-bp": "frame"}.get(config["template"]["kind"], "clip")
     return build_generator(m["preset"], template_dim=m["template_dim"], norm=m["norm"],
-                           template=template)
+                           template=template, frame_energy=m.get("frame_energy", False))
+
+
+def is_bundle(folder) -> bool:
+    """A model bundle's folder (model.json), not a run's (config.json)."""
+    return (os.path.isfile(os.path.join(os.fspath(folder), CONFIG_FILE))
+            and not os.path.isfile(config_path(folder)))
+
+
+def bundle_generator_state(folder) -> tuple[dict, int]:
+    """A model bundle's fp32 generator as a state dict, and the steps it was trained for.
+
+    The export names each ONNX weight after its torch parameter (prefixed `generator.` by
+    the export wrapper); instance norms carry none, so the graph holds the whole state of
+    an IN / IN* generator."""
+    import onnx  # lazily: slow to import, needed only here
+    from onnx import numpy_helper
+
+    cfg = ModelConfig.load(os.path.join(os.fspath(folder), CONFIG_FILE))
+    if cfg.model_kind != "generator" or cfg.quantize != "none":
+        raise ValueError(f"{folder}: a {cfg.quantize} {cfg.model_kind} bundle; only an fp32 "
+                         f"one-pass generator's weights can start a run")
+    graph = onnx.load(os.path.join(os.fspath(folder), GENERATOR_FILE)).graph
+    prefix = "generator."
+    state = {i.name[len(prefix):]: torch.from_numpy(numpy_helper.to_array(i).copy())
+             for i in graph.initializer if i.name.startswith(prefix)}
+    if not state:
+        raise ValueError(f"{folder}: its generator graph names no torch weights; start from "
+                         f"the run it was exported from instead")
+    return state, int((cfg.training or {}).get("steps") or 0)
+
+
+def bundle_vae(folder):
+    """A model bundle's template VAE as a TemplateVAE in eval mode.
+
+    The export folds each batch norm into its conv (weight and `weight_bias`), so each norm
+    here is the identity plus that bias: exact in eval mode, the only mode a fixed-template
+    run uses its VAE in. Width and head are read off the weights."""
+    import onnx  # lazily: slow to import, needed only here
+    from onnx import numpy_helper
+
+    folder = os.fspath(folder)
+    cfg = ModelConfig.load(os.path.join(folder, CONFIG_FILE))
+    if cfg.template_kind != "vae":
+        raise ValueError(f"{folder}: has no template VAE (template kind {cfg.template_kind})")
+    weights = {}
+    for name, prefix in ((ENCODER_FILE, ""), (DECODER_FILE, "decoder.")):
+        graph = onnx.load(os.path.join(folder, name)).graph
+        weights.update({prefix + i.name: torch.from_numpy(numpy_helper.to_array(i).copy())
+                        for i in graph.initializer})
+    first = weights["encoder.blocks.0.conv.weight"]
+    preset = next((p for p, w in PRESET_WIDTHS.items() if round(256 * w) == first.shape[0]),
+                  None)
+    if preset is None:
+        raise ValueError(f"{folder}: its template VAE has {first.shape[0]} channels, no preset's")
+    head = "linear" if "encoder.blocks.6.bias" in weights else "reference"
+    vae = build_template_vae(preset, norm="BN", code_dim=cfg.template_dim, head=head).eval()
+    state = {}
+    for key, value in vae.state_dict().items():
+        conv = key.rsplit(".norm.", 1)[0] + ".conv.weight"
+        if ".norm." not in key:
+            state[key] = weights[key]
+        elif key.endswith(".bias"):
+            state[key] = weights[conv + "_bias"]
+        elif key.endswith("running_var"):
+            state[key] = torch.full_like(value, 1 - vae.encoder.blocks[0].norm.eps)
+        elif key.endswith("num_batches_tracked"):
+            state[key] = value
+        else:  # weight 1, running mean 0
+            state[key] = torch.ones_like(value) if key.endswith(".weight") else torch.zeros_like(value)
+    vae.load_state_dict(state)
+    return vae
 
 
 def checkpoint_dir(run_dir) -> str:
