@@ -187,7 +187,10 @@ def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tm
     # the bundle's VAE (its batch norms folded at export, unfolded here) gives the templates
     # the VAE run gave, and the energy inputs start at zero: the model it came from
     np.testing.assert_allclose(extras["templates"], load_run(gen)[2]["templates"], atol=1e-4)
-    assert float(model.unet.e0.conv.weight.detach()[:, -2:].abs().max()) < 1e-9
+    assert float(model.energy_in.weight.detach().abs().max()) < 1e-9
+    groups = torch.load(tuned / "checkpoints" / "last.pt")["optimizers"]["model"]["param_groups"]
+    assert [g.get("lr_scale", 1.0) for g in groups] == [1.0, 10.0]  # the new conv learns faster
+    assert groups[1]["lr"] == pytest.approx(10 * groups[0]["lr"])
     wave = np.random.default_rng(0).standard_normal(audio.CLIP_SAMPLES).astype(np.float32)
     frames = audio.num_frames(len(wave))
     mel = audio.mel_spectrogram(wave * 0.1)[None]

@@ -106,12 +106,16 @@ def test_frame_energy_follows_loudness_at_the_frame_rate():
     torch.testing.assert_close(quiet[1], e[1], atol=2e-3, rtol=0)  # ...the relative one stays
 
 
-def test_frame_energy_adds_two_unet_inputs_and_nothing_else():
+def test_frame_energy_adds_one_zero_conv_and_nothing_else():
     plain, energy = build_generator("tiny"), build_generator("tiny", frame_energy=True)
     a, b = plain.state_dict(), energy.state_dict()
-    assert a.keys() == b.keys()
-    changed = [k for k in a if a[k].shape != b[k].shape]
-    assert changed == ["unet.e0.conv.weight"]
-    assert b[changed[0]].shape[1] == a[changed[0]].shape[1] + 2
-    out = energy.eval()(torch.rand(1, 80, MEL_FRAMES), 64, torch.randn(1, 32))
-    assert out.shape == (1, 64, 2, 121) and torch.isfinite(out).all()
+    assert set(b) - set(a) == {"energy_in.weight"}
+    assert all(a[k].shape == b[k].shape for k in a)
+    assert b["energy_in.weight"].shape == (a["unet.e0.conv.weight"].shape[0], 2, 3)
+    assert float(b["energy_in.weight"].abs().max()) == 0  # unheard at first
+    energy.load_state_dict({**a, "energy_in.weight": b["energy_in.weight"]})
+    mel, code = torch.rand(1, 80, MEL_FRAMES), torch.randn(1, 32)
+    with torch.no_grad():  # zero energy conv: the same poses as the model without it
+        torch.testing.assert_close(energy.eval()(mel, 64, code), plain.eval()(mel, 64, code))
+        energy.energy_in.weight.fill_(0.5)
+        assert not torch.allclose(energy(mel, 64, code), plain(mel, 64, code))

@@ -17,8 +17,8 @@ from gesturegen.train import data as tdata
 from gesturegen.train import runs
 from gesturegen.train.audio2body import Audio2BodyNet
 from gesturegen.train.discriminator import MotionGAN
-from gesturegen.train.models import (ENERGY_CHANNELS, build_generator, build_template_vae,
-                                     num_parameters)
+from gesturegen.train.models import (ENERGY_KEYS, ENERGY_LR_SCALE, build_generator,
+                                     build_template_vae, num_parameters)
 from gesturegen.train.moglow import MoGlowNet
 from gesturegen.train.recipes import GeneratorNet, VAENet, pixel_weights
 from gesturegen.train.setup import (DEFAULT_EPOCHS, TrainOptions, check_new_run_dir, check_options,
@@ -134,8 +134,13 @@ def _build(o: TrainOptions, train_set, stats: dict):
 
 
 def _optimizers(net, o: TrainOptions) -> dict:
-    """Adam for the model; a separate Adam with LR x scaling for learned templates."""
-    opts = {"model": torch.optim.Adam(net.model.parameters(), lr=o.lr)}
+    """Adam for the model (its energy conv at ENERGY_LR_SCALE x the LR); a separate Adam with
+    LR x scaling for learned templates."""
+    energy = [p for name, p in net.model.named_parameters() if name in ENERGY_KEYS]
+    rest = [p for name, p in net.model.named_parameters() if name not in ENERGY_KEYS]
+    groups = [{"params": rest}] + ([{"params": energy, "lr_scale": ENERGY_LR_SCALE}]
+                                   if energy else [])
+    opts = {"model": torch.optim.Adam(groups, lr=o.lr)}
     if isinstance(net.templates, torch.nn.Parameter):
         opts["templates"] = torch.optim.Adam([net.templates], lr=o.lr * o.template_lr_scale)
     return opts
@@ -157,32 +162,23 @@ def _state(net, optimizers, noise, vae, gan=None) -> dict:
 def _init_from(source, model) -> int:
     """Start `model` from another run's last weights, or a model bundle's generator (their
     templates, optimiser state and step are not taken: this is a new run); returns the step
-    those weights are from. A --frame-energy model started from one without it gets zero
-    weights on the energy channels, so it starts out as the model it came from."""
+    those weights are from. A --frame-energy model started from one without it keeps its
+    zero energy conv, so it starts out as the model it came from."""
     if runs.is_bundle(source):
         weights, step = runs.bundle_generator_state(source)
     else:
         state = runs.load_checkpoint(runs.last_checkpoint(source))
         weights, step = state.get("model"), int(state.get("step", 0))
     try:
-        model.load_state_dict(_zero_new_inputs(weights, model))
+        missing, unexpected = model.load_state_dict(weights, strict=False)
+        if unexpected or set(missing) - ENERGY_KEYS:
+            raise RuntimeError(f"missing {sorted(missing)[:3]}, unexpected "
+                               f"{sorted(unexpected)[:3]}")
     except (AttributeError, TypeError, RuntimeError) as e:
         raise ValueError(f"--init {source}: its weights do not fit this run's model (same "
                          f"recipe family, preset, norm and template dim needed; "
                          f"{str(e).splitlines()[0]})") from e
     return step
-
-
-def _zero_new_inputs(weights: dict, model) -> dict:
-    """`weights` with zero columns for the energy inputs (the UNet's first conv's last
-    ENERGY_CHANNELS inputs) where `model` has them and `weights` does not."""
-    key = "unet.e0.conv.weight"
-    have, want = weights.get(key) if weights else None, model.state_dict().get(key)
-    if (getattr(model, "frame_energy", False) and have is not None and want is not None
-            and have.shape[1] + ENERGY_CHANNELS == want.shape[1]):
-        pad = have.new_zeros(have.shape[0], ENERGY_CHANNELS, *have.shape[2:])
-        weights = {**weights, key: torch.cat([have, pad], dim=1)}
-    return weights
 
 
 def _restore(path, net, optimizers, noise, gan=None) -> int:
@@ -318,7 +314,7 @@ class _Trainer:
         for name, opt in self.optimizers.items():
             base = o.lr * (o.template_lr_scale if name == "templates" else 1.0)
             for group in opt.param_groups:
-                group["lr"] = base * factor
+                group["lr"] = base * factor * group.get("lr_scale", 1.0)
         mel, gt = self.mel[idx].to(self.device), self.poses[idx].to(self.device)
         eps = None
         if o.recipe == "vae" or o.template_noise:

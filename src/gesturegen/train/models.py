@@ -141,8 +141,10 @@ class UNet1D(nn.Module):
         for i in range(5, 0, -1):
             setattr(self, f"d{i}", ConvNormAct(ch, ch, norm))
 
-    def forward(self, x):
-        e = [self.e0(x)]
+    def forward(self, x, extra=None):
+        """`extra` (B, ch, F), if given, is added to e0's conv output (a further input)."""
+        h = self.e0.conv(x)
+        e = [self.e0.act(self.e0.norm(h if extra is None else h + extra))]
         for i in range(1, 7):
             e.append(getattr(self, f"e{i}")(e[-1]))
         d = e[6]
@@ -165,6 +167,11 @@ def _pose_head(ch: int, norm: str) -> nn.Sequential:
 # them. Two channels: the log power against a fixed level (silence is low) and against the
 # input's loudest frame (a dip is low whatever the recording's level).
 ENERGY_CHANNELS = 2
+# Adam LR multiplier of the energy input's conv: a new layer beside trained ones, zero at the
+# start, moved 10x faster than the rest (at the base LR its weights reached a fiftieth of their
+# neighbours' size in 250 steps of a fine-tune: unused).
+ENERGY_LR_SCALE = 10.0
+ENERGY_KEYS = {"energy_in.weight"}  # what --frame-energy adds to a generator's state
 ENERGY_FLOOR = 1e-10  # power added before the log: below any recording's noise floor
 ENERGY_SMOOTH = 7  # mel steps (10 ms each) averaged: about a frame (6.7 steps)
 ENERGY_LEVEL = (-6.0, 6.0)  # log10 power mapped to 0 and 1 by the fixed-level channel
@@ -200,8 +207,10 @@ class Generator(nn.Module):
         self.frame_energy = bool(frame_energy)
         self.audio_encoder = AudioEncoder(p, norm)
         ch = self.audio_encoder.out_channels
-        extra = ENERGY_CHANNELS if self.frame_energy else 0
-        self.unet = UNet1D(ch + self.template_dim + extra, ch, norm)
+        self.unet = UNet1D(ch + self.template_dim, ch, norm)
+        if self.frame_energy:  # e0's conv over the energy, zero at first: it starts unheard
+            self.energy_in = nn.Conv1d(ENERGY_CHANNELS, ch, 3, 1, 1, bias=False)
+            nn.init.zeros_(self.energy_in.weight)
         self.decoder = _pose_head(ch, norm)
 
     def forward(self, mel, num_frames: int, template=None):
@@ -212,9 +221,9 @@ class Generator(nn.Module):
             if template.dim() == 2:
                 template = template.unsqueeze(2).expand(-1, -1, x.shape[-1])
             x = torch.cat([x, template.to(x.dtype)], dim=1)
-        if self.frame_energy:  # last, so a model without it loads with zero weights there
-            x = torch.cat([x, frame_energy(mel, x.shape[-1]).to(x.dtype)], dim=1)
-        x = self.decoder(self.unet(x))  # (B, 242, F)
+        extra = (self.energy_in(frame_energy(mel, x.shape[-1]).to(x.dtype))
+                 if self.frame_energy else None)
+        x = self.decoder(self.unet(x, extra))  # (B, 242, F)
         return x.permute(0, 2, 1).reshape(x.shape[0], x.shape[2], 2, NUM_LANDMARKS)
 
 

@@ -90,9 +90,10 @@ def bundle_generator_state(folder) -> tuple[dict, int]:
     from onnx import numpy_helper
 
     cfg = ModelConfig.load(os.path.join(os.fspath(folder), CONFIG_FILE))
-    if cfg.model_kind != "generator" or cfg.quantize != "none":
-        raise ValueError(f"{folder}: a {cfg.quantize} {cfg.model_kind} bundle; only an fp32 "
-                         f"one-pass generator's weights can start a run")
+    if cfg.model_kind != "generator" or cfg.quantize != "none" or cfg.norm == "BN":
+        raise ValueError(f"{folder}: a {cfg.quantize} {cfg.model_kind} bundle with {cfg.norm} "
+                         f"norms; only an fp32 one-pass generator without batch norms (which "
+                         f"the export folds away) can start a run: start from its run")
     graph = onnx.load(os.path.join(os.fspath(folder), GENERATOR_FILE)).graph
     prefix = "generator."
     state = {i.name[len(prefix):]: torch.from_numpy(numpy_helper.to_array(i).copy())
