@@ -201,6 +201,17 @@ def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tm
         ["poses"], {"mel": mel, "num_frames": np.array([frames]), "template": code})[0]
     np.testing.assert_allclose(ours, runtime, atol=1e-3)
     export_run(tuned, tmp_path / "tuned_bundle")  # the energy path exports, and says whence
+    with torch.no_grad():  # digital silence (a short input's zero padding) stays finite too
+        model.energy_in.weight.fill_(0.1)
+        torch.save({**torch.load(tuned / "checkpoints" / "last.pt"),
+                    "model": model.state_dict()}, tuned / "checkpoints" / "last.pt")
+        export_run(tuned, tmp_path / "loud_bundle")
+        zeros = np.zeros_like(mel)
+        ours = model(torch.from_numpy(zeros), frames, torch.from_numpy(code)).numpy()
+    runtime = load_model(tmp_path / "loud_bundle")._generator.run(
+        ["poses"], {"mel": zeros, "num_frames": np.array([frames]), "template": code})[0]
+    assert np.isfinite(runtime).all()
+    np.testing.assert_allclose(ours, runtime, atol=1e-3)
     card = ModelConfig.load(tmp_path / "tuned_bundle" / "model.json")
     assert card.training["init"] == {"model": "bundle", "recipe": "sdt-vae", "steps": 3,
                                      "wall_time_s": card.training["init"]["wall_time_s"]}

@@ -172,7 +172,7 @@ ENERGY_CHANNELS = 2
 # neighbours' size in 250 steps of a fine-tune: unused).
 ENERGY_LR_SCALE = 10.0
 ENERGY_KEYS = {"energy_in.weight"}  # what --frame-energy adds to a generator's state
-ENERGY_FLOOR = 1e-10  # power added before the log: below any recording's noise floor
+ENERGY_FLOOR = 1e-10  # least power the log sees: below any recording's noise floor
 ENERGY_SMOOTH = 7  # mel steps (10 ms each) averaged: about a frame (6.7 steps)
 ENERGY_LEVEL = (-6.0, 6.0)  # log10 power mapped to 0 and 1 by the fixed-level channel
 ENERGY_RANGE = 6.0  # log10 units (60 dB) below the loudest frame that the relative one spans
@@ -180,7 +180,9 @@ ENERGY_RANGE = 6.0  # log10 units (60 dB) below the loudest frame that the relat
 
 def frame_energy(mel, num_frames: int):
     """(B, 80, T) power mel -> (B, 2, F) loudness at the frame rate (see ENERGY_CHANNELS)."""
-    e = torch.log10(mel.sum(dim=1, keepdim=True) + ENERGY_FLOOR)
+    # a floor by clamp, not by adding it: the ONNX export dropped an added 1e-10, so digital
+    # silence (the zeros that pad a short input) gave log(0) and NaN poses in onnxruntime
+    e = torch.log10(torch.clamp(mel.sum(dim=1, keepdim=True), min=ENERGY_FLOOR))
     e = F.avg_pool1d(e, ENERGY_SMOOTH, stride=1, padding=ENERGY_SMOOTH // 2,
                      count_include_pad=False)
     e = F.interpolate(e, size=num_frames, mode="linear")
