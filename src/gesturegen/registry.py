@@ -52,11 +52,16 @@ def find_models() -> list[tuple[str, Path]]:
     return list(found.items())
 
 
+def is_model_name(text: str) -> bool:
+    """A bare name (no path separator): looked up on the search path before any folder."""
+    return os.sep not in text and "/" not in text
+
+
 def resolve_model_dir(name_or_dir) -> Path:
     """A model name on the search path or a folder -> the bundle folder; ValueError listing
     the known names and where they were looked for."""
     text = os.fspath(name_or_dir)
-    if os.sep not in text and "/" not in text:
+    if is_model_name(text):
         for root in model_search_path():  # a known name wins over a same-named folder here
             if (root / text / CONFIG_FILE).is_file():
                 return (root / text).resolve()

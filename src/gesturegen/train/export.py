@@ -273,14 +273,14 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
     if options.get("init"):  # fine-tuned: say what it started from (the step of its weights:
         # the init run's last checkpoint then, not its last logged step)
         init = options["init"]
+        bundle = is_bundle(init)
         try:
             first = (ModelConfig.load(os.path.join(init, CONFIG_FILE)).training or {}
-                     if is_bundle(init) else _run_summary(init, read_config(init),
-                                                          {"step": config.get("init_step")})[0])
+                     if bundle else _run_summary(init, read_config(init),
+                                                 {"step": config.get("init_step")})[0])
         except (OSError, ValueError, KeyError):
             first = {}
-        training["init"] = {"model" if is_bundle(init) else "run":
-                            os.path.basename(os.path.normpath(init)),
+        training["init"] = {"model" if bundle else "run": os.path.basename(os.path.normpath(init)),
                             **{k: first.get(k) for k in ("recipe", "steps", "wall_time_s",
                                                            "discriminator") if first.get(k)}}
     metrics = {"val_l1": vals[-1]["val_l1"]} if vals else {}

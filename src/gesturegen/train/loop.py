@@ -11,8 +11,7 @@ import time
 import torch
 from torch.utils.data import DistributedSampler
 
-from gesturegen.config import CONFIG_FILE, ModelConfig
-from gesturegen.registry import resolve_model_dir
+from gesturegen.registry import is_model_name, resolve_model_dir
 from gesturegen.train import data as tdata
 from gesturegen.train import runs
 from gesturegen.train.audio2body import Audio2BodyNet
@@ -84,8 +83,8 @@ def _vae_templates(o: TrainOptions, train_set):
 @torch.no_grad()
 def _bundle_vae_templates(o: TrainOptions, train_set, batch: int = 256):
     """A model bundle's template VAE and its mu of this run's training clips."""
-    vae = runs.bundle_vae(o.vae)
-    hierarchical = ModelConfig.load(os.path.join(o.vae, CONFIG_FILE)).hierarchical
+    vae, cfg = runs.bundle_vae(o.vae)
+    hierarchical = cfg.hierarchical
     if hierarchical != o.hierarchical or vae.code_dim != o.template_dim:
         form = "hierarchical" if hierarchical else "global"
         raise ValueError(f"--vae {o.vae}: its VAE takes {form} poses and gives "
@@ -94,8 +93,7 @@ def _bundle_vae_templates(o: TrainOptions, train_set, batch: int = 256):
     mu = torch.cat([vae.encoder(torch.from_numpy(train_set.poses[i:i + batch]))[0]
                     for i in range(0, len(train_set), batch)])
     info = {"kind": "vae", "preset": vae.preset, "norm": vae.norm, "template_dim": vae.code_dim,
-            "head": "linear" if isinstance(vae.encoder.blocks[-1], torch.nn.Conv1d)
-            else "reference", "model": os.path.abspath(o.vae), "hierarchical": hierarchical}
+            "head": vae.head, "model": os.path.abspath(o.vae), "hierarchical": hierarchical}
     return mu.numpy(), vae, info
 
 
@@ -231,8 +229,7 @@ def _prepare(o: TrainOptions, dist):
     o = recipe_defaults(o)
     for name in ("init", "vae"):  # a model's name, such as the bundled default: its folder
         value = getattr(o, name)
-        if value and not o.resume and not os.path.isdir(value) and "/" not in value \
-                and os.sep not in value:
+        if value and not o.resume and not os.path.isdir(value) and is_model_name(value):
             try:
                 setattr(o, name, str(resolve_model_dir(value)))
             except ValueError as e:

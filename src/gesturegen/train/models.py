@@ -280,7 +280,7 @@ class TemplateVAE(nn.Module):
             raise ValueError(f"code dim must be a positive integer, got {code_dim!r}")
         if head not in VAE_HEADS:
             raise ValueError(f"unknown VAE head {head!r}; choose one of {', '.join(VAE_HEADS)}")
-        self.preset, self.norm, self.code_dim = p.name, norm, code_dim
+        self.preset, self.norm, self.code_dim, self.head = p.name, norm, code_dim, head
         self.encoder = PoseSeqEncoder(p, norm, code_dim, head)
         self.decoder = PoseSeqDecoder(p, norm, code_dim)
 

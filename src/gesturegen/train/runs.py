@@ -12,10 +12,10 @@ import torch
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                ModelConfig)
 from gesturegen.train.audio2body import build_audio2body
-from gesturegen.train.models import build_generator, build_template_vae
+from gesturegen.train.models import PRESETS, build_generator, build_template_vae
 from gesturegen.train.moglow import build_moglow
-from gesturegen.train.options import (CHECKPOINTS, LAST_CHECKPOINT, PRESET_WIDTHS,  # noqa: F401
-                                      RECIPES, RUN_CONFIG, TEMPLATE_KIND)
+from gesturegen.train.options import (CHECKPOINTS, LAST_CHECKPOINT, RECIPES,  # noqa: F401
+                                      RUN_CONFIG, TEMPLATE_KIND)
 from gesturegen.writers import atomic_path
 
 RUN_FORMAT = "gesturegen-train-run"
@@ -104,8 +104,8 @@ def bundle_generator_state(folder) -> tuple[dict, int]:
     return state, int((cfg.training or {}).get("steps") or 0)
 
 
-def bundle_vae(folder):
-    """A model bundle's template VAE as a TemplateVAE in eval mode.
+def bundle_vae(folder) -> tuple:
+    """A model bundle's template VAE as a TemplateVAE in eval mode, and the bundle's config.
 
     The export folds each batch norm into its conv (weight and `weight_bias`), so each norm
     here is the identity plus that bias: exact in eval mode, the only mode a fixed-template
@@ -122,28 +122,22 @@ def bundle_vae(folder):
         graph = onnx.load(os.path.join(folder, name)).graph
         weights.update({prefix + i.name: torch.from_numpy(numpy_helper.to_array(i).copy())
                         for i in graph.initializer})
-    first = weights["encoder.blocks.0.conv.weight"]
-    preset = next((p for p, w in PRESET_WIDTHS.items() if round(256 * w) == first.shape[0]),
-                  None)
+    width = weights["encoder.blocks.0.conv.weight"].shape[0]  # the encoder's ch(256)
+    preset = next((p.name for p in PRESETS.values() if p.ch(256) == width), None)
     if preset is None:
-        raise ValueError(f"{folder}: its template VAE has {first.shape[0]} channels, no preset's")
+        raise ValueError(f"{folder}: its template VAE has {width} channels, no preset's")
     head = "linear" if "encoder.blocks.6.bias" in weights else "reference"
     vae = build_template_vae(preset, norm="BN", code_dim=cfg.template_dim, head=head).eval()
-    state = {}
-    for key, value in vae.state_dict().items():
-        conv = key.rsplit(".norm.", 1)[0] + ".conv.weight"
+    state = vae.state_dict()  # fresh norms: weight 1, running mean 0
+    for key, value in state.items():
         if ".norm." not in key:
             state[key] = weights[key]
         elif key.endswith(".bias"):
-            state[key] = weights[conv + "_bias"]
-        elif key.endswith("running_var"):
+            state[key] = weights[key.rsplit(".norm.", 1)[0] + ".conv.weight_bias"]
+        elif key.endswith("running_var"):  # so that x / sqrt(var + eps) is x
             state[key] = torch.full_like(value, 1 - vae.encoder.blocks[0].norm.eps)
-        elif key.endswith("num_batches_tracked"):
-            state[key] = value
-        else:  # weight 1, running mean 0
-            state[key] = torch.ones_like(value) if key.endswith(".weight") else torch.zeros_like(value)
     vae.load_state_dict(state)
-    return vae
+    return vae, cfg
 
 
 def checkpoint_dir(run_dir) -> str:
