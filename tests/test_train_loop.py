@@ -200,15 +200,14 @@ def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tm
     runtime = load_model(bundle)._generator.run(
         ["poses"], {"mel": mel, "num_frames": np.array([frames]), "template": code})[0]
     np.testing.assert_allclose(ours, runtime, atol=1e-3)
-    export_run(tuned, tmp_path / "tuned_bundle")  # the energy path exports, and says whence
-    with torch.no_grad():  # digital silence (a short input's zero padding) stays finite too
-        model.energy_in.weight.fill_(0.1)
+    with torch.no_grad():  # an energy conv that is heard, exported: it says whence, and
+        model.energy_in.weight.fill_(0.1)  # digital silence (zero padding) stays finite
         torch.save({**torch.load(tuned / "checkpoints" / "last.pt"),
                     "model": model.state_dict()}, tuned / "checkpoints" / "last.pt")
-        export_run(tuned, tmp_path / "loud_bundle")
+        export_run(tuned, tmp_path / "tuned_bundle")
         zeros = np.zeros_like(mel)
         ours = model(torch.from_numpy(zeros), frames, torch.from_numpy(code)).numpy()
-    runtime = load_model(tmp_path / "loud_bundle")._generator.run(
+    runtime = load_model(tmp_path / "tuned_bundle")._generator.run(
         ["poses"], {"mel": zeros, "num_frames": np.array([frames]), "template": code})[0]
     assert np.isfinite(runtime).all()
     np.testing.assert_allclose(ours, runtime, atol=1e-3)
