@@ -180,10 +180,9 @@ def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tm
     export_run(gen, bundle)
     tuned = tmp_path / "tuned"  # lr ~0: the fine-tune's weights stay the bundle's
     train(opts(tiny_speaker, tuned, recipe="sdt-vae", vae=str(bundle), init=str(bundle),
-               frame_onsets=True, steps=1, lr=1e-12))  # the loudness and its rises: all
-    config, model, extras = load_run(tuned)  # the energy inputs' ops go through the export
-    assert config["model"]["frame_energy"] and config["model"]["frame_onsets"]
-    assert model.energy_in.weight.shape[1] == 3 and config["init_step"] == 3
+               frame_energy=True, steps=1, lr=1e-12))
+    config, model, extras = load_run(tuned)
+    assert config["model"]["frame_energy"] and model.frame_energy and config["init_step"] == 3
     assert config["vae"]["model"] == str(bundle) and config["vae"]["preset"] == "tiny"
     # the bundle's VAE (its batch norms folded at export, unfolded here) gives the templates
     # the VAE run gave, and the energy inputs start at zero: the model it came from
@@ -219,5 +218,5 @@ def test_a_model_bundle_starts_a_run_and_gives_its_template_vae(tiny_speaker, tm
     with pytest.raises(ValueError, match="known"):  # a name that is no model
         train(opts(tiny_speaker, tmp_path / "x", recipe="sdt-vae", vae=str(bundle),
                    init="no-such-model"))
-    with pytest.raises(ValueError, match="--frame-energy and --frame-onsets go with"):
+    with pytest.raises(ValueError, match="--frame-energy goes with"):
         train(opts(tiny_speaker, tmp_path / "y", recipe="vae", frame_energy=True))

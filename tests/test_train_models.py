@@ -106,26 +106,6 @@ def test_frame_energy_follows_loudness_at_the_frame_rate():
     torch.testing.assert_close(quiet[1], e[1], atol=2e-3, rtol=0)  # ...the relative one stays
 
 
-def test_frame_onsets_peak_where_a_sound_starts_and_leave_the_loudness_as_it_was():
-    from gesturegen import audio
-    from gesturegen.train.models import frame_energy
-
-    t = np.arange(2 * audio.SAMPLE_RATE) / audio.SAMPLE_RATE
-    wave = (0.3 * np.sin(2 * np.pi * 220 * t)).astype(np.float32)
-    wave[:16000] *= 1e-3  # 60 dB quieter for 1 s, then the tone starts
-    frames = audio.num_frames(len(wave))
-    mel = torch.from_numpy(audio.mel_spectrogram(wave))[None]
-    e, plain = frame_energy(mel, frames, onsets=True)[0], frame_energy(mel, frames)[0]
-    assert e.shape == (3, frames) and torch.isfinite(e).all()
-    torch.testing.assert_close(e[:2], plain)  # the loudness channels are the same
-    start = 15  # the frame the tone starts in (1 s at 15 fps)
-    assert abs(int(e[2].argmax()) - start) <= 1 and float(e[2].max()) > 0.5
-    steady = torch.cat([e[2, 3:start - 3], e[2, start + 4:-3]])
-    assert float(steady.abs().max()) < 0.05  # a steady level, loud or quiet, is no onset
-    gen = build_generator("tiny", frame_onsets=True)
-    assert gen.frame_energy and gen.energy_in.weight.shape[1] == 3
-
-
 def test_frame_energy_adds_one_zero_conv_and_nothing_else():
     plain, energy = build_generator("tiny"), build_generator("tiny", frame_energy=True)
     a, b = plain.state_dict(), energy.state_dict()

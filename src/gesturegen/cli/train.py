@@ -97,16 +97,13 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
               help="SDT generators: give the UNet the mel's loudness at the frame rate "
                    "beside the audio encoder's features (a gesturegen addition; --init "
                    "from a model without it starts with zero weights there).")
-@click.option("--frame-onsets", is_flag=True,
-              help="With --frame-energy: its rises too (syllable onsets, where the speakers' "
-                   "beats land) at the frame rate; implies --frame-energy.")
 @verbosity
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
           energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
-          template_noise, init, frame_energy, frame_onsets):
+          template_noise, init, frame_energy):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -130,7 +127,6 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         speed_loss=speed_loss, lip_gap_loss=lip_gap_loss,
         kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss,
         template_noise=template_noise, init=init, frame_energy=frame_energy,
-        frame_onsets=frame_onsets,
         quiet=quiet)
     summary = run_training(options)
     if summary.get("main", True) and not quiet:

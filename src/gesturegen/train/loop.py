@@ -117,8 +117,7 @@ def _build(o: TrainOptions, train_set, stats: dict):
         return VAENet(vae, o.kl_weight, _pose_weights(o, stats)), vae, None, None
     kind = {"regression": None, "s2g": None, "frame-bp": "frame"}.get(o.recipe, "clip")
     gen = build_generator(o.preset, template_dim=o.template_dim, norm=model_norm(o),
-                          template=kind, frame_energy=o.frame_energy,
-                          frame_onsets=o.frame_onsets)
+                          template=kind, frame_energy=o.frame_energy)
     fixed, vae, vae_cfg = (None, None, None)
     if o.recipe == "sdt-vae":
         fixed, vae, vae_cfg = _vae_templates(o, train_set)

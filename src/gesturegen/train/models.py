@@ -176,54 +176,27 @@ ENERGY_FLOOR = 1e-10  # least power the log sees: below any recording's noise fl
 ENERGY_SMOOTH = 7  # mel steps (10 ms each) averaged: about a frame (6.7 steps)
 ENERGY_LEVEL = (-6.0, 6.0)  # log10 power mapped to 0 and 1 by the fixed-level channel
 ENERGY_RANGE = 6.0  # log10 units (60 dB) below the loudest frame that the relative one spans
-# --frame-onsets: a third channel, the rise of the relative loudness (its positive difference
-# from one mel step to the next, as the synthetic speakers' onset detector's loudness flux),
-# its largest over about a frame: where in the frame a syllable starts is below the frame
-# rate, that one started is not. The speakers' beats land on these onsets (data.features).
-ONSET_SMOOTH = 5  # mel steps the rise is averaged over (the detector smooths its flux so)
-ONSET_GAIN = 10.0  # the rise of a syllable's onset (about 0.05-0.2 per step) to order 1
 
 
-def frame_energy(mel, num_frames: int, onsets: bool = False):
-    """(B, 80, T) power mel -> (B, 2, F) loudness at the frame rate (see ENERGY_CHANNELS),
-    (B, 3, F) with the onsets' channel (ONSET_GAIN)."""
+def frame_energy(mel, num_frames: int):
+    """(B, 80, T) power mel -> (B, 2, F) loudness at the frame rate (see ENERGY_CHANNELS)."""
     # a floor by clamp, not by adding it: the ONNX export dropped an added 1e-10, so digital
     # silence (the zeros that pad a short input) gave log(0) and NaN poses in onnxruntime
     e = torch.log10(torch.clamp(mel.sum(dim=1, keepdim=True), min=ENERGY_FLOOR))
     e = F.avg_pool1d(e, ENERGY_SMOOTH, stride=1, padding=ENERGY_SMOOTH // 2,
                      count_include_pad=False)
-    at_frames = F.interpolate(e, size=num_frames, mode="linear")
+    e = F.interpolate(e, size=num_frames, mode="linear")
     low, high = ENERGY_LEVEL
-    channels = [(at_frames - low) / (high - low), _relative(at_frames)]
-    if onsets:
-        relative = _relative(e)  # at the mel rate, where a rise is still sharp
-        rise = F.avg_pool1d(F.pad(F.relu(relative[..., 1:] - relative[..., :-1]), (1, 0)),
-                            ONSET_SMOOTH, stride=1, padding=ONSET_SMOOTH // 2,
-                            count_include_pad=False)
-        channels.append(ONSET_GAIN * F.interpolate(_running_max(rise, ENERGY_SMOOTH),
-                                                   size=num_frames, mode="linear"))
-    return torch.cat(channels, dim=1)
-
-
-def _running_max(x, width: int):
-    """max_pool1d(x, width, stride=1, padding=width // 2) for x >= 0 (zeros pad as well as
-    -inf then), as the largest of shifted slices: torch.export fixes the length of a
-    max_pool1d's input, which a generator's mel must not have."""
-    half = width // 2
-    padded, n = F.pad(x, (half, half)), x.shape[-1]
-    return torch.stack([padded[..., i:i + n] for i in range(width)]).amax(dim=0)
-
-
-def _relative(e):
-    """log10 power -> 0..1 over the ENERGY_RANGE below the loudest step (1)."""
-    return 1 + torch.clamp(e - e.amax(dim=2, keepdim=True), min=-ENERGY_RANGE) / ENERGY_RANGE
+    level = (e - low) / (high - low)
+    relative = 1 + torch.clamp(e - e.amax(dim=2, keepdim=True), min=-ENERGY_RANGE) / ENERGY_RANGE
+    return torch.cat([level, relative], dim=1)
 
 
 class Generator(nn.Module):
     """(mel (B, 80, T), num_frames, template (B, D) | (B, D, F) | None) -> (B, F, 2, 121)."""
 
     def __init__(self, preset="sdt", template_dim=32, norm="IN*", template="clip",
-                 frame_energy: bool = False, frame_onsets: bool = False):
+                 frame_energy: bool = False):
         super().__init__()
         p = get_preset(preset)
         _check_norm(norm)
@@ -233,14 +206,12 @@ class Generator(nn.Module):
             raise ValueError(f"template dim must be a positive integer, got {template_dim!r}")
         self.preset, self.norm, self.template = p.name, norm, template
         self.template_dim = template_dim if template is not None else 0
-        self.frame_onsets = bool(frame_onsets)
-        self.frame_energy = bool(frame_energy) or self.frame_onsets
+        self.frame_energy = bool(frame_energy)
         self.audio_encoder = AudioEncoder(p, norm)
         ch = self.audio_encoder.out_channels
         self.unet = UNet1D(ch + self.template_dim, ch, norm)
         if self.frame_energy:  # e0's conv over the energy, zero at first: it starts unheard
-            self.energy_in = nn.Conv1d(ENERGY_CHANNELS + self.frame_onsets, ch, 3, 1, 1,
-                                       bias=False)
+            self.energy_in = nn.Conv1d(ENERGY_CHANNELS, ch, 3, 1, 1, bias=False)
             nn.init.zeros_(self.energy_in.weight)
         self.decoder = _pose_head(ch, norm)
 
@@ -252,7 +223,7 @@ class Generator(nn.Module):
             if template.dim() == 2:
                 template = template.unsqueeze(2).expand(-1, -1, x.shape[-1])
             x = torch.cat([x, template.to(x.dtype)], dim=1)
-        extra = (self.energy_in(frame_energy(mel, x.shape[-1], self.frame_onsets).to(x.dtype))
+        extra = (self.energy_in(frame_energy(mel, x.shape[-1]).to(x.dtype))
                  if self.frame_energy else None)
         x = self.decoder(self.unet(x, extra))  # (B, 242, F)
         return x.permute(0, 2, 1).reshape(x.shape[0], x.shape[2], 2, NUM_LANDMARKS)
@@ -322,9 +293,9 @@ class TemplateVAE(nn.Module):
 
 
 def build_generator(preset="sdt", template_dim=32, norm="IN*", template="clip",
-                    frame_energy: bool = False, frame_onsets: bool = False) -> Generator:
+                    frame_energy: bool = False) -> Generator:
     """The SDT generator; `template=None` is plain regression (no template input)."""
-    return Generator(preset, template_dim, norm, template, frame_energy, frame_onsets)
+    return Generator(preset, template_dim, norm, template, frame_energy)
 
 
 def build_template_vae(preset="sdt", norm="BN", code_dim=32, head="reference") -> TemplateVAE:

@@ -86,7 +86,6 @@ class TrainOptions:
     template_noise: float = 0.0  # sdt-vae: Gaussian noise on each template, x its per-dim std
     init: str | None = None  # a run or model bundle whose weights start this one (fine-tuning)
     frame_energy: bool = False  # SDT generators: the mel's loudness at the frame rate as input
-    frame_onsets: bool = False  # and its rises (syllable onsets) too; implies frame_energy
 
 
 def recipe_defaults(o: TrainOptions) -> TrainOptions:
@@ -145,8 +144,8 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"--init {o.init}: no run with a checkpoint there ({CHECKPOINTS}/"
                          f"{LAST_CHECKPOINT}) and no model bundle ({BUNDLE_CONFIG}); give a "
                          f"finished or interrupted run folder, or a model folder")
-    if (o.frame_energy or o.frame_onsets) and o.recipe not in ENERGY_RECIPES:
-        raise ValueError(f"--frame-energy and --frame-onsets go with the SDT generator recipes "
+    if o.frame_energy and o.recipe not in ENERGY_RECIPES:
+        raise ValueError(f"--frame-energy goes with the SDT generator recipes "
                          f"({', '.join(ENERGY_RECIPES)}), not {o.recipe}")
     if o.gan_on not in GAN_INPUTS:
         raise ValueError(f"--gan-on takes {' or '.join(GAN_INPUTS)}, not {o.gan_on!r}")

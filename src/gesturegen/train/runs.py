@@ -71,8 +71,7 @@ def build_model(config: dict):
                                   head=m.get("head", "reference"))
     template = {"none": None, "frame-bp": "frame"}.get(config["template"]["kind"], "clip")
     return build_generator(m["preset"], template_dim=m["template_dim"], norm=m["norm"],
-                           template=template, frame_energy=m.get("frame_energy", False),
-                           frame_onsets=m.get("frame_onsets", False))
+                           template=template, frame_energy=m.get("frame_energy", False))
 
 
 def is_bundle(folder) -> bool:
