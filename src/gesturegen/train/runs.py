@@ -80,24 +80,30 @@ def is_bundle(folder) -> bool:
             and not os.path.isfile(config_path(folder)))
 
 
+def _onnx_weights(path, prefix: str = "") -> dict:
+    """The initializers of an ONNX graph as torch tensors, by name, `prefix` put before each."""
+    import onnx  # lazily: slow to import, needed only to start a run from a bundle
+    from onnx import numpy_helper
+
+    return {prefix + i.name: torch.from_numpy(numpy_helper.to_array(i).copy())
+            for i in onnx.load(os.fspath(path)).graph.initializer}
+
+
 def bundle_generator_state(folder) -> tuple[dict, int]:
     """A model bundle's fp32 generator as a state dict, and the steps it was trained for.
 
     The export names each ONNX weight after its torch parameter (prefixed `generator.` by
     the export wrapper); instance norms carry none, so the graph holds the whole state of
     an IN / IN* generator."""
-    import onnx  # lazily: slow to import, needed only here
-    from onnx import numpy_helper
-
     cfg = ModelConfig.load(os.path.join(os.fspath(folder), CONFIG_FILE))
     if cfg.model_kind != "generator" or cfg.quantize != "none" or cfg.norm == "BN":
         raise ValueError(f"{folder}: a {cfg.quantize} {cfg.model_kind} bundle with {cfg.norm} "
                          f"norms; only an fp32 one-pass generator without batch norms (which "
                          f"the export folds away) can start a run: start from its run")
-    graph = onnx.load(os.path.join(os.fspath(folder), GENERATOR_FILE)).graph
     prefix = "generator."
-    state = {i.name[len(prefix):]: torch.from_numpy(numpy_helper.to_array(i).copy())
-             for i in graph.initializer if i.name.startswith(prefix)}
+    state = {name[len(prefix):]: value for name, value in
+             _onnx_weights(os.path.join(os.fspath(folder), GENERATOR_FILE)).items()
+             if name.startswith(prefix)}
     if not state:
         raise ValueError(f"{folder}: its generator graph names no torch weights; start from "
                          f"the run it was exported from instead")
@@ -110,18 +116,12 @@ def bundle_vae(folder) -> tuple:
     The export folds each batch norm into its conv (weight and `weight_bias`), so each norm
     here is the identity plus that bias: exact in eval mode, the only mode a fixed-template
     run uses its VAE in. Width and head are read off the weights."""
-    import onnx  # lazily: slow to import, needed only here
-    from onnx import numpy_helper
-
     folder = os.fspath(folder)
     cfg = ModelConfig.load(os.path.join(folder, CONFIG_FILE))
     if cfg.template_kind != "vae":
         raise ValueError(f"{folder}: has no template VAE (template kind {cfg.template_kind})")
-    weights = {}
-    for name, prefix in ((ENCODER_FILE, ""), (DECODER_FILE, "decoder.")):
-        graph = onnx.load(os.path.join(folder, name)).graph
-        weights.update({prefix + i.name: torch.from_numpy(numpy_helper.to_array(i).copy())
-                        for i in graph.initializer})
+    weights = {**_onnx_weights(os.path.join(folder, ENCODER_FILE)),
+               **_onnx_weights(os.path.join(folder, DECODER_FILE), "decoder.")}
     width = weights["encoder.blocks.0.conv.weight"].shape[0]  # the encoder's ch(256)
     preset = next((p.name for p in PRESETS.values() if p.ch(256) == width), None)
     if preset is None:
