@@ -46,6 +46,10 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @click.option("--gan-on", type=click.Choice(GAN_INPUTS), default="motion",
               show_default=True, help="What the discriminator judges: frame differences "
                                       "(the reference's MOTION on) or the poses themselves.")
+@click.option("--gan-audio", is_flag=True,
+              help="Let the discriminator hear each frame's loudness and onsets beside the "
+                   "motion (a conditional discriminator, a gesturegen addition): it judges "
+                   "timing, where beats land and whether the lips shut in silence.")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
               help="Continue this run folder from its last checkpoint.")
 @click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
@@ -100,7 +104,8 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @verbosity
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
-          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, resume,
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, gan_audio,
+          resume,
           precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
           energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
           template_noise, init, frame_energy):
@@ -120,7 +125,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         batch_size=batch_size, lr=lr, template_lr_scale=template_lr_scale,
         lr_schedule=lr_schedule, device=device, seed=seed, norm=norm,
         hierarchical=not global_pose, template_dim=template_dim, vae=vae,
-        motion_gan=motion_gan, gan_on=gan_on, resume=resume,
+        motion_gan=motion_gan, gan_on=gan_on, gan_audio=gan_audio, resume=resume,
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,

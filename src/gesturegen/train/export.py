@@ -269,7 +269,8 @@ def _run_summary(run_dir, config: dict, extras: dict) -> tuple[dict, dict]:
     }
     if options.get("motion_gan"):
         training["discriminator"] = {"weight": options["motion_gan"],
-                                     "on": options.get("gan_on", "motion")}
+                                     "on": options.get("gan_on", "motion"),
+                                     "hears_audio": bool(options.get("gan_audio"))}
     if options.get("init"):  # fine-tuned: say what it started from (the step of its weights:
         # the init run's last checkpoint then, not its last logged step)
         init = options["init"]

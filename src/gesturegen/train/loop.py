@@ -269,7 +269,7 @@ class _Trainer:
         init_step = _init_from(o.init, model) if o.init and not o.resume else None
         self.net.to(self.device)
         self.optimizers = _optimizers(self.net, o)
-        self.gan = (MotionGAN(o.preset, o.motion_gan, o.lr, self.device, o.gan_on)
+        self.gan = (MotionGAN(o.preset, o.motion_gan, o.lr, self.device, o.gan_on, o.gan_audio)
                     if o.motion_gan else None)
         self.noise = torch.Generator().manual_seed(o.seed * 1000 + NOISE_SEED_OFFSET + dist.rank)
         self.order = _Order(len(self.train_set), per_rank, o.seed, dist.rank, dist.world)
@@ -320,7 +320,7 @@ class _Trainer:
             out = self.wrapped(mel, gt, idx.to(self.device), eps)
         loss, losses = self.net.losses(out, gt)
         if self.gan is not None:  # S2G: + weight * MSE(D(fake), 1) on the generator
-            adv = self.gan.generator_loss(out[0])
+            adv = self.gan.generator_loss(out[0], mel)
             loss = loss + adv
             losses.update(g_gan=adv, loss=loss)
         for opt in self.optimizers.values():
@@ -331,7 +331,7 @@ class _Trainer:
         for opt in self.optimizers.values():
             opt.step()
         if self.gan is not None:  # then one D step on the same batch and the same fake
-            losses.update(self.gan.step(gt, out[0], factor))
+            losses.update(self.gan.step(gt, out[0], mel, factor))
         self.step += 1
         return _reduce(losses, self.dist), o.lr * factor
 

@@ -67,6 +67,7 @@ class TrainOptions:
     vae: str | None = None
     motion_gan: float | None = None  # S2G motion discriminator weight; None: s2g 0.1, else 0
     gan_on: str = "motion"  # what it judges: frame differences (reference MOTION) or poses
+    gan_audio: bool = False  # the discriminator also hears the loudness and onsets per frame
     resume: str | None = None
     precision: str = "fp32"
     checkpoint_every: int | None = None  # steps; None = every epoch
@@ -155,6 +156,8 @@ def check_options(o: TrainOptions) -> None:
         raise ValueError(f"unknown LR schedule {o.lr_schedule!r}; use multistep or none")
     if o.motion_gan is not None and o.motion_gan < 0:
         raise ValueError(f"--motion-gan must be 0 (off) or a positive weight, got {o.motion_gan}")
+    if o.gan_audio and not o.motion_gan:
+        raise ValueError("--gan-audio conditions the motion discriminator: give --motion-gan W")
     if o.motion_gan and o.recipe not in GAN_RECIPES:
         raise ValueError(f"--motion-gan goes with the SDT generator recipes "
                          f"({', '.join(GAN_RECIPES)}), not {o.recipe}")
