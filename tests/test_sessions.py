@@ -63,3 +63,19 @@ def test_an_optimised_graph_that_does_not_fit_falls_back_to_the_plain_one(bundle
         assert sessions.usable_optimized(opt / "generator.onnx", lambda: Model(opt).sha256) is None
     sessions._session.cache_clear()
     np.testing.assert_allclose(keypoints(opt), keypoints(plain), atol=1e-4)
+
+
+def test_a_load_reads_each_bundle_file_once_for_its_hash(bundles, monkeypatch):
+    """model.json's hashes and the optimised graph's key share one sha256 per file (a
+    paper-size generator is 18-28 MB: a second pass over it cost a cold start ~12-20 ms)."""
+    _, opt = bundles
+    from gesturegen import files
+
+    hashed = []
+    real = files.sha256
+    monkeypatch.setattr(files, "sha256", lambda path: hashed.append(Path(path).name) or real(path))
+    files.cached_sha256.cache_clear()
+    sessions._session.cache_clear()
+    model = Model(opt)
+    assert model._generator is not None and model.sha256
+    assert sorted(hashed) == sorted(set(hashed)) and "generator.onnx" in hashed

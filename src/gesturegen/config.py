@@ -13,6 +13,7 @@ import numpy as np
 from gesturegen import frontend
 from gesturegen.frontend import CLIP_FRAMES
 from gesturegen.files import atomic_path
+from gesturegen.files import cached_sha256
 from gesturegen.files import sha256 as file_sha256  # re-exported: the tests' name
 
 FORMAT = "gesturegen-model"
@@ -328,7 +329,7 @@ def check_hashes(folder, cfg: ModelConfig) -> None:
     is absent is not checked here: whether the model needs it is the runtime's question."""
     for name, want in cfg.files.items():
         path = Path(folder) / name
-        if path.is_file() and file_sha256(path) != want:
+        if path.is_file() and cached_sha256(str(path), path.stat().st_mtime_ns) != want:
             raise ValueError(f"{path}: sha256 differs from the one {CONFIG_FILE} records; the "
                              f"file is damaged or was changed: copy or re-export the bundle")
 

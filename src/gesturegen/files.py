@@ -9,6 +9,7 @@ import os
 import re
 import shutil
 import uuid
+from functools import lru_cache
 from pathlib import Path
 
 TEMP_NAME = re.compile(r"^\..*\.(tmp|old)-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")  # temp_name's
@@ -62,3 +63,10 @@ def sha256(path) -> str:
         for chunk in iter(lambda: f.read(HASH_BLOCK), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+@lru_cache(maxsize=16)
+def cached_sha256(path: str, mtime_ns: int) -> str:
+    """sha256 of a file, cached per (path, version on disk): a model's load checks its files
+    against model.json and its optimised graph's key against the generator, one hash each."""
+    return sha256(path)

@@ -16,7 +16,7 @@ import platform
 from functools import lru_cache
 from pathlib import Path
 
-from gesturegen.files import sha256
+from gesturegen.files import cached_sha256
 
 OPT_SUFFIX = ".opt.onnx"  # generator.onnx -> generator.opt.onnx
 KEY_SUFFIX = ".opt.json"  # generator.onnx -> generator.opt.json
@@ -133,9 +133,3 @@ def _session(path: str, mtime_ns: int, threads: int | None):
 def get_session(path: Path, threads: int | None = None):
     """One cached onnxruntime session per (file, version on disk, thread count)."""
     return _session(str(path), path.stat().st_mtime_ns, threads)
-
-
-@lru_cache(maxsize=8)
-def cached_sha256(path: str, mtime_ns: int) -> str:
-    """sha256 of a file, cached per (path, version on disk)."""
-    return sha256(path)
