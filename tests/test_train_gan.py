@@ -75,9 +75,10 @@ def test_a_hearing_discriminator_tells_the_timing_apart():
     early, late = _tone_mel(1.0).expand(2, -1, -1), _tone_mel(3.0).expand(2, -1, -1)
     assert d(poses, early).shape == (2, 16)
     assert not torch.allclose(d(poses, early), d(poses, late), atol=1e-4)  # the audio is heard
-    deaf = MotionDiscriminator("tiny", on="motion").eval()
-    assert deaf.seq[0].conv.in_channels + AUDIO_CUES == MotionDiscriminator(
-        "tiny", hears=True).seq[0].conv.in_channels
+    face_moves = poses.clone()
+    face_moves[..., 9:79] += torch.randn(2, 64, 2, 70)
+    assert torch.allclose(d(face_moves, early), d(poses, early))  # it judges the body only
+    assert MotionDiscriminator("tiny", hears=True).seq[0].conv.in_channels == 2 * 51 + AUDIO_CUES
     with pytest.raises(ValueError, match="mel"):
         d(poses)
 

@@ -17,7 +17,10 @@ real and fake, it learned to leave the audio unheard (its scores of real clips w
 with their own audio and another's), so it also sees, as a third kind to score 0, the real
 motion against its own audio shifted circularly by 0.5 s or more (a matching-aware
 discriminator, as Reed et al. 2016's GAN-CLS; the shift is the beat score's own chance
-model): what tells it apart is the timing alone.
+model): what tells it apart is the timing alone. Shown the whole pose, it found the timing in
+the lips (with the arms and hands held still it still told own audio from shifted, 0.94
+against 0.04; with the face still, 0.33 against 0.23), which the generator already syncs, and
+so taught the gestures nothing: hearing, it sees the arms and hands only (BODY_POINTS).
 """
 
 from __future__ import annotations
@@ -26,12 +29,16 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from gesturegen.train.models import (ENERGY_CHANNELS, ENERGY_SMOOTH, POSE_CHANNELS,
-                                     ConvNormAct, frame_energy, get_preset)
+from gesturegen.skeleton import FACE_121
+from gesturegen.train.models import (ENERGY_CHANNELS, ENERGY_SMOOTH, NUM_LANDMARKS,
+                                     POSE_CHANNELS, ConvNormAct, frame_energy, get_preset)
 from gesturegen.train.options import GAN_INPUTS
 
 AUDIO_CUES = ENERGY_CHANNELS + 1  # the frame energy's two loudness channels and the onsets
 ONSET_GAIN = 10.0  # a syllable onset's rise of the relative loudness (0.05-0.2 a step) to ~1
+# The landmarks a hearing discriminator sees: nose, shoulders, elbows, wrists, eyes and both
+# hands; not the 70 face points, whose lips carry the timing on their own.
+BODY_POINTS = [i for i in range(NUM_LANDMARKS) if not FACE_121.start <= i < FACE_121.stop]
 MISMATCH_MIN_SHIFT = 50  # mel steps (0.5 s): the shortest shift of a mismatched soundtrack
 
 
@@ -57,7 +64,7 @@ class MotionDiscriminator(nn.Module):
         self.on, self.hears = on, bool(hears)
         p = get_preset(preset)
         c256, c512, c1024 = p.ch(256), p.ch(512), p.ch(1024)
-        inputs = POSE_CHANNELS + (AUDIO_CUES if self.hears else 0)
+        inputs = 2 * len(BODY_POINTS) + AUDIO_CUES if self.hears else POSE_CHANNELS
         self.seq = nn.Sequential(
             ConvNormAct(inputs, c256, "BN", downsample=True),
             ConvNormAct(c256, c512, "BN", downsample=True),
@@ -67,7 +74,9 @@ class MotionDiscriminator(nn.Module):
 
     def forward(self, poses, mel=None):
         x = poses[:, 1:] - poses[:, :-1] if self.on == "motion" else poses
-        x = x.reshape(x.shape[0], x.shape[1], POSE_CHANNELS).permute(0, 2, 1)
+        if self.hears:
+            x = x[..., BODY_POINTS]
+        x = x.reshape(x.shape[0], x.shape[1], -1).permute(0, 2, 1)
         if self.hears:
             if mel is None:
                 raise ValueError("this discriminator hears the audio: give it the mel")
