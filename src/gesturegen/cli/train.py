@@ -48,8 +48,9 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
                                       "(the reference's MOTION on) or the poses themselves.")
 @click.option("--gan-audio", is_flag=True,
               help="Let the discriminator hear each frame's loudness and onsets beside the "
-                   "motion (a conditional discriminator, a gesturegen addition): it judges "
-                   "timing, where beats land and whether the lips shut in silence.")
+                   "arms and hands, and score real motion on its own audio shifted by 0.5 s "
+                   "or more as fake (a gesturegen addition): it judges where the gestures "
+                   "fall against the speech.")
 @click.option("--resume", type=click.Path(file_okay=False), default=None,
               help="Continue this run folder from its last checkpoint.")
 @click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32",
@@ -104,10 +105,9 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @verbosity
 @click.pass_context
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
-          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on, gan_audio,
-          resume,
-          precision, checkpoint_every, keep_checkpoints, threads, motion_loss, mouth_loss,
-          energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
+          lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on,
+          gan_audio, resume, precision, checkpoint_every, keep_checkpoints, threads, motion_loss,
+          mouth_loss, energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
           template_noise, init, frame_energy):
     """Train a gesture generator or the template VAE on one speaker.
 

@@ -10,8 +10,8 @@ generator step on the same batch (the fake as the generator made it before its s
 
 With HEARS on (`--gan-audio`, a gesturegen addition) the discriminator is conditional: beside
 each frame's poses (or motion) it gets the clip's loudness and onsets at the frame rate
-(``audio_cues``), real and fake alike, so it can tell motion whose speed dips miss the onsets,
-or lips apart in silence, from the speaker's. The unconditional one cannot: an L1-hedged take
+(``audio_cues``), real and fake alike, so it can tell motion whose speed dips miss the onsets
+from the speaker's. The unconditional one cannot: an L1-hedged take
 with the right speeds but beats in the wrong places is as real to it as the data. Given only
 real and fake, it learned to leave the audio unheard (its scores of real clips were the same
 with their own audio and another's), so it also sees, as a third kind to score 0, the real
