@@ -107,8 +107,8 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on,
           gan_audio, resume, precision, checkpoint_every, keep_checkpoints, threads, motion_loss,
-          mouth_loss, energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head, pose_loss,
-          template_noise, init, frame_energy):
+          mouth_loss, energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head,
+          pose_loss, template_noise, init, frame_energy):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
