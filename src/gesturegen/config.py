@@ -12,8 +12,7 @@ import numpy as np
 
 from gesturegen import frontend
 from gesturegen.frontend import CLIP_FRAMES
-from gesturegen.files import atomic_path
-from gesturegen.files import cached_sha256
+from gesturegen.files import atomic_path, cached_sha256
 from gesturegen.files import sha256 as file_sha256  # re-exported: the tests' name
 
 FORMAT = "gesturegen-model"
