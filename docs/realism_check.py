@@ -8,8 +8,8 @@ For each recording: the realism measures of seed 0's take (gesturegen.realism, t
 of them, the goals of realism.GOALS met or not, beside the same goals on the measures averaged
 over the --seeds takes (a single take's beat z or mouth is one draw of a noisy figure),
 and the canvas and clip-end checks: no produced point off the canvas for 12 evenly spaced
-learned templates or any seed, the last frames' wrist speed against the clip's median, and a
-still body with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
+learned templates or any seed, the last frames' wrist speed against the clip's median and
+against the same frames when the speech goes on (the recording cut short), and a still body with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
 speaker the model was trained on (gesturegen.data.synthetic), driven by the same recordings with
 --seeds hidden styles, its diversity taken with the neck of every take put where the first
 take's is (the model works neck-relative, so framing is no diversity it can make).
@@ -32,6 +32,7 @@ from gesturegen import realism
 from gesturegen.audio import SAMPLE_RATE, load_audio, num_frames
 
 END_FRAMES = 8  # frames at a clip's end whose wrist speed is compared with the median
+CUTS = (0.3, 0.45, 0.6, 0.75)  # where end_cut cuts a recording, as shares of its length
 SILENCE_S = 5.0  # seconds of near-silence for the stillness check
 
 
@@ -69,6 +70,21 @@ def end_rank(kp: np.ndarray) -> float:
     return float((peaks[:-1] < peaks[-1]).mean()) if len(peaks) > 1 else float("nan")
 
 
+def end_cut(model, wave: np.ndarray, seeds: int = 4) -> float:
+    """Is a fast clip end the clip's edge or its speech? The recording is cut at CUTS; the
+    cut take's last END_FRAMES frames' largest wrist speed over that of the same frames in
+    the whole take (same seed), the median over cuts and seeds: about 1 where the end moves
+    as that speech does anyway, above 1 where the edge itself speeds the wrists."""
+    ratios = []
+    for s in range(seeds):
+        whole = wrist_speed(model.synthesize(wave, seed=s)[0])
+        for share in CUTS:
+            cut = wrist_speed(model.synthesize(wave[:int(share * len(wave))], seed=s)[0])
+            n = len(cut)
+            ratios.append(cut[-END_FRAMES:].max() / max(whole[n - END_FRAMES:n].max(), 1e-9))
+    return float(np.median(ratios))
+
+
 def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12) -> dict:
     model = gesturegen.load_model(model_name)
     canvas = model.config.canvas
@@ -82,6 +98,7 @@ def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12
         m["end_jerk"] = max(end_jerk(t) for t in takes)
         m["end_speed"] = max(end_speed(t) for t in takes)
         m["end_rank"] = float(np.mean([end_rank(t) for t in takes]))
+        m["end_cut"] = end_cut(model, wave)
         every = realism.summarize(per_take)
         every["diversity"] = m["diversity"]
         report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,
@@ -161,6 +178,9 @@ def main(argv=None) -> None:
     print(f"clip end: last {END_FRAMES} frames' wrist speed at most {jerk:.2f}x the median at "
           f"their fastest, {mean:.2f}x on average; faster than {ranks} of the clip's own "
           f"{END_FRAMES}-frame windows (seeds averaged)")
+    cuts = ", ".join(f"{r['measures']['end_cut']:.2f}" for r in report["recordings"])
+    print(f"clip end against the same speech mid-clip (the recordings cut at "
+          f"{', '.join(f'{c:.0%}' for c in CUTS)}): {cuts}x (about 1: no edge artefact)")
     s = report["silence"]
     print(f"silence: wrist speed {s['wrist_speed']:.2f} % SW/frame, mouth closed in "
           f"{100 * s['mouth_closed']:.0f} % of frames")

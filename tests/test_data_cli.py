@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -104,3 +105,44 @@ def test_dataset_synth_is_quiet_with_q_after_the_subcommand(tmp_path):
     assert r.exit_code == 0, r.output
     assert r.output.strip() == ""  # no "wrote 2 clips" line
     assert (tmp_path / "synth" / "processed_137.csv").is_file()
+
+
+def test_merge_lists_each_source_clip_in_its_split(small, tmp_path):
+    """The merged folder's splits are the sources' splits together, read through paths
+    relative to the merged folder, and --stats-from keeps that source's normalisation."""
+    from gesturegen.data.sdt import load_split, read_rows
+
+    other = tmp_path / "src"
+    assert _run("synth", "-o", other, "--clips", 6, "--seed", 2, "--speaker", "t", "-j", 1,
+                "--like", "xing").exit_code == 0
+    result = _run("merge", small, other / "t", "-o", tmp_path / "m", "--speaker", "both",
+                  "--stats-from", small)
+    assert result.exit_code == 0, result.output
+    merged = tmp_path / "m" / "both"
+    assert (merged / "stats.json").read_bytes() == (small / "stats.json").read_bytes()
+    assert not (merged / "clips").exists()  # nothing copied
+    rows = [read_rows(s) for s in (merged, small, other / "t")]
+    assert [r["dataset"] for r in rows[0]] == [r["dataset"] for r in rows[1] + rows[2]]
+    got = load_split(merged, "train")  # (4 + 6 clips: all in train)
+    parts = [load_split(s, "train") for s in (small, other / "t")]
+    assert got["speaker"] == "both" and len(got["pose_fn"]) == 10
+    np.testing.assert_array_equal(got["pose"], np.concatenate([p["pose"] for p in parts]))
+    np.testing.assert_array_equal(got["audio"], np.concatenate([p["audio"] for p in parts]))
+
+
+def test_merge_computes_stats_and_refuses_bad_sources(small, tmp_path):
+    from gesturegen.data.stats import load_stats
+
+    result = _run("merge", small, small, "-o", tmp_path, "--speaker", "twice")
+    assert result.exit_code == 0, result.output
+    stats = load_stats(tmp_path / "twice")
+    assert stats["num_clips"] == 2 * load_stats(small)["num_clips"]
+    assert "already holds files" in _one_error_line(
+        _run("merge", small, small, "-o", tmp_path, "--speaker", "twice"))
+    assert "two or more" in _one_error_line(_run("merge", small, "-o", tmp_path, "--speaker", "x"))
+    assert "processed_137.csv" in _one_error_line(
+        _run("merge", small, tmp_path / "none", "-o", tmp_path, "--speaker", "y"))
+    assert "is one of the sources" in _one_error_line(
+        _run("merge", small, tmp_path / "twice", "-o", tmp_path, "--speaker", "twice"))
+    assert "no stats.json" in _one_error_line(_run(
+        "merge", small, small, "-o", tmp_path, "--speaker", "z", "--stats-from", tmp_path))

@@ -1,4 +1,4 @@
-"""`gesturegen dataset synth|stats|import|show`: make, measure, import and view training data."""
+"""`gesturegen dataset synth|stats|merge|import|show`: make, measure, import and view training data."""
 
 from __future__ import annotations
 
@@ -104,6 +104,33 @@ def stats(ctx, speaker_dir):
     _say(ctx, f"{path}: {result['num_clips']} training clips, shoulder width "
               f"{result['shoulder_width']:.1f} px, scale factor {result['scale_factor']:.4f}")
     click.echo(format_report(report))
+
+
+@dataset.command()
+@click.argument("sources", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("-o", "--output", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Dataset root; the merged speaker folder is made inside it.")
+@click.option("--speaker", required=True, help="Merged speaker folder name.")
+@click.option("--stats-from", type=click.Path(file_okay=False), default=None,
+              help="Keep this source's stats.json (the normalisation of a model fine-tuned "
+                   "on the merged folder) instead of computing it over the merged clips.")
+@click.option("--overwrite", is_flag=True, help="Write into a speaker folder that has files.")
+@verbosity
+@click.pass_context
+def merge(ctx, sources, out_dir, speaker, stats_from, overwrite):
+    """Train on several speaker folders as one (say, synthetic clips with TTS audio and
+    with recorded speech): one CSV lists every source's clips where they are, in their
+    splits. Nothing is copied, so keep the sources where they are."""
+    # lazily, as every command: --help stays fast
+    from pathlib import Path
+
+    from gesturegen.data.merge import merge_speakers
+
+    summary = merge_speakers(Path(out_dir) / speaker, sources, speaker=speaker,
+                             stats_from=stats_from, overwrite=overwrite)
+    for c in summary["sources"]:
+        _say(ctx, f"  {c['source']}: " + ", ".join(f"{k} {c[k]}" for k in ("train", "dev", "test")))
+    _say(ctx, f"wrote {summary['clips']} clips to {summary['out']} (stats: {summary['stats']})")
 
 
 @dataset.command(name="import")
