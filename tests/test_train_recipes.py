@@ -182,6 +182,41 @@ def test_speed_loss_compares_speed_distributions_not_timing():
     assert float(speed_l1(step, truth)) < float(speed_l1(pred.detach(), truth))
 
 
+def test_timing_loss_asks_when_the_wrists_move_not_only_how_much():
+    from gesturegen.train.recipes import SPEED_EPS, energy_l1, timing_l1
+
+    t = torch.arange(64, dtype=torch.float32)
+    # a stroke (a smooth step of 3 units over ~8 frames) early in the clip, and the same late
+    stroke = lambda at: 3 * torch.sigmoid((t - at) / 2)  # noqa: E731
+    truth, late = _two_wrists(stroke(16), stroke(16)), _two_wrists(stroke(44), stroke(44))
+    assert float(timing_l1(truth, truth)) == 0.0
+    # the same motion at another time: energy's speed term barely sees it, this one does
+    # (the spread term of energy_l1 sees the offset of the poses, so compare against still)
+    still = torch.zeros_like(truth)
+    assert float(timing_l1(late, truth)) > 0.9 * float(timing_l1(still, truth))
+    # hand-checked: wrists moving steadily at 0.5 a frame in x and y against still ones:
+    # each smoothed frame difference is (0.5, 0.5), a speed of sqrt(0.5) per wrist and frame
+    # (the still wrist's is sqrt(SPEED_EPS))
+    drift = _two_wrists(0.5 * t, 0.5 * t)
+    assert float(timing_l1(drift, still)) == pytest.approx(
+        math.sqrt(0.5 + SPEED_EPS) - math.sqrt(SPEED_EPS), rel=1e-5)
+    # only the wrists count: moving every other point changes nothing
+    others = truth.clone()
+    others[..., :3] += t[None, :, None, None]
+    assert float(timing_l1(others, truth)) == 0.0 < float(energy_l1(others, truth))
+    # a still wrist has a finite gradient (0: a speed has no direction to start in) ...
+    pred = still.clone().requires_grad_(True)
+    timing_l1(pred, truth).backward()
+    assert torch.isfinite(pred.grad).all()
+    # ... and a slow one is sped up around the truth's stroke (frames ~8-24), not elsewhere
+    pred = (0.2 * truth).requires_grad_(True)
+    timing_l1(pred, truth).backward()
+    step = pred.detach() - 0.005 * pred.grad / pred.grad.abs().max()
+    assert float(timing_l1(step, truth)) < float(timing_l1(pred.detach(), truth))
+    moved = pred.grad[0, :, 0, 3].abs()  # the right wrist's x, frame by frame
+    assert float(moved[48:].sum()) < 0.01 * float(moved[:48].sum())
+
+
 def test_energy_loss_leaves_the_lips_to_the_speech():
     from gesturegen import skeleton
     from gesturegen.train.recipes import energy_l1

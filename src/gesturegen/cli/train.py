@@ -81,6 +81,9 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 @click.option("--lip-gap-loss", type=float, default=0.0, show_default=True,
               help="Weight of an L1 on the inner lips' opening (shuts the mouth in the short "
                    "gaps between words; 0 = the paper's loss).")
+@click.option("--timing-loss", type=float, default=0.0, show_default=True,
+              help="Weight of an L1 on the wrists' speed at each frame against the ground "
+                   "truth's: when the hands move, not only how much (0 = the paper's loss).")
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")
@@ -107,8 +110,8 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
 def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, template_lr_scale,
           lr_schedule, device, seed, norm, global_pose, template_dim, vae, motion_gan, gan_on,
           gan_audio, resume, precision, checkpoint_every, keep_checkpoints, threads, motion_loss,
-          mouth_loss, energy_loss, coupling_loss, speed_loss, lip_gap_loss, kl_weight, vae_head,
-          pose_loss, template_noise, init, frame_energy):
+          mouth_loss, energy_loss, coupling_loss, speed_loss, lip_gap_loss, timing_loss,
+          kl_weight, vae_head, pose_loss, template_noise, init, frame_energy):
     """Train a gesture generator or the template VAE on one speaker.
 
     \b
@@ -129,7 +132,7 @@ def train(ctx, recipe, data, out, preset, epochs, steps, batch_size, lr, templat
         precision=precision, checkpoint_every=checkpoint_every,
         keep_checkpoints=keep_checkpoints, threads=threads, motion_loss=motion_loss,
         mouth_loss=mouth_loss, energy_loss=energy_loss, coupling_loss=coupling_loss,
-        speed_loss=speed_loss, lip_gap_loss=lip_gap_loss,
+        speed_loss=speed_loss, lip_gap_loss=lip_gap_loss, timing_loss=timing_loss,
         kl_weight=kl_weight, vae_head=vae_head, pose_loss=pose_loss,
         template_noise=template_noise, init=init, frame_energy=frame_energy,
         quiet=quiet)

@@ -127,7 +127,7 @@ def _build(o: TrainOptions, train_set, stats: dict):
                        lambda_mouth=o.mouth_loss, lambda_energy=o.energy_loss,
                        lambda_coupling=o.coupling_loss, template_noise=o.template_noise,
                        lambda_speed=o.speed_loss, lambda_lip_gap=o.lip_gap_loss,
-                       weights=_pose_weights(o, stats))
+                       lambda_timing=o.timing_loss, weights=_pose_weights(o, stats))
     return net, gen, vae, vae_cfg
 
 

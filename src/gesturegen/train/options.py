@@ -81,6 +81,7 @@ class TrainOptions:
     coupling_loss: float = 0.0  # weight of the L1 of the hands' velocity correlation
     speed_loss: float = 0.0  # weight of the L1 between each clip's sorted speeds and the truth's
     lip_gap_loss: float = 0.0  # weight of the L1 on the inner lips' opening
+    timing_loss: float = 0.0  # weight of the L1 on the wrists' speed at each frame
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
     vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
     pose_loss: str = "l1"  # the pose L1's weighting (POSE_LOSSES)
@@ -117,7 +118,7 @@ def check_options(o: TrainOptions) -> None:
     if o.batch_size < 1 or o.template_dim < 1 or not o.lr > 0 or not o.template_lr_scale > 0:
         raise ValueError("--batch-size, --template-dim, --lr and the LR scale must be positive")
     for name in ("motion_loss", "mouth_loss", "energy_loss", "coupling_loss", "speed_loss",
-                 "lip_gap_loss"):
+                 "lip_gap_loss", "timing_loss"):
         if not getattr(o, name) >= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be 0 or more, got "
                              f"{getattr(o, name)}")

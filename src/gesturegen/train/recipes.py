@@ -23,6 +23,7 @@ COUPLING_LAG = 4
 # the ground truth (10 % of its wrist velocity power above 5 Hz) cannot be predicted, and
 # asking a model for that much speed made it oscillate (40 % above 5 Hz with the coupling term)
 ENERGY_SMOOTHING = (1.0, 4.0, 6.0, 4.0, 1.0)
+SPEED_EPS = 1e-8  # under a speed's square root, so a still wrist has a finite gradient
 
 
 def motion_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
@@ -67,6 +68,22 @@ def speed_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     fast_p = (pred[:, 1:] - pred[:, :-1]).abs().sort(dim=1).values
     fast_g = (poses[:, 1:] - poses[:, :-1]).abs().sort(dim=1).values
     return F.l1_loss(fast_p, fast_g)
+
+
+def timing_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """L1 between the two wrists' speed at each frame (|frame difference| over x and y) and
+    the ground truth's, on trajectories smoothed as energy_l1's (poses (B, F, 2, 121)).
+
+    Not in the paper: the timing-blind terms keep the wrists moving as fast as the truth's
+    but not when, and an L1 on positions reaches the truth's timing only through the path
+    (docs/results.md (t): the default's wrist speed correlates with its training clips' at
+    r 0.03, its lips at 0.89). This asks for the speed curve itself, whose L1 optimum over
+    the speaker's chance is the median curve, slowing and speeding where the speech has it
+    do so (gesturegen's `--timing-loss`, off by default)."""
+    wrists = [skeleton.HAND_ROOT_LEFT, skeleton.HAND_ROOT_RIGHT]
+    p, g = _smooth_time(pred[..., wrists]), _smooth_time(poses[..., wrists])
+    speed = lambda x: ((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=2).add(SPEED_EPS).sqrt()  # noqa: E731
+    return F.l1_loss(speed(p), speed(g))
 
 
 def _smoothed_without_lips(pred: torch.Tensor, poses: torch.Tensor) -> tuple:
@@ -155,7 +172,8 @@ class GeneratorNet(nn.Module):
                  lambda_motion: float = 0.0, lambda_mouth: float = 0.0,
                  lambda_energy: float = 0.0, lambda_coupling: float = 0.0,
                  template_noise: float = 0.0, lambda_speed: float = 0.0,
-                 lambda_lip_gap: float = 0.0, weights: torch.Tensor | None = None):
+                 lambda_lip_gap: float = 0.0, lambda_timing: float = 0.0,
+                 weights: torch.Tensor | None = None):
         super().__init__()
         self.model = generator
         self.register_buffer("weights", None if weights is None else weights.float(),
@@ -165,7 +183,8 @@ class GeneratorNet(nn.Module):
         self.extra_losses = [(name, weight, fn) for name, weight, fn in (
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
             ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1),
-            ("speed", lambda_speed, speed_l1), ("lip_gap", lambda_lip_gap, lip_gap_l1))
+            ("speed", lambda_speed, speed_l1), ("lip_gap", lambda_lip_gap, lip_gap_l1),
+            ("timing", lambda_timing, timing_l1))
             if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim
