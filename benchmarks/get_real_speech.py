@@ -172,10 +172,10 @@ def fetch_source(src: Source, out_dir: Path, fmt: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="real-speech-") as tmp:
         archive, version = _fetch(src, Path(tmp))
         paths = _extract(src, archive, Path(tmp))
+        infos = [(p, sf.info(str(p))) for p in (_folder_files(paths) if src.folder else paths)]
         if src.folder:
-            paths = _folder_files(paths)
-            paths = [p for p in paths if sf.info(str(p)).frames]  # ru's is.wav is empty
-        rates = [sf.info(str(p)).samplerate for p in paths]
+            infos = [(p, i) for p, i in infos if i.frames]  # ru's is.wav is empty
+        paths, rates = [p for p, _ in infos], [i.samplerate for _, i in infos]
         waves = [load_audio(p) for p in paths]
     extra = {"prompts": len(paths)} if src.folder else {}
     rates = sorted(set(rates)) if src.folder else rates

@@ -9,7 +9,8 @@ of them, the goals of realism.GOALS met or not, beside the same goals on the mea
 over the --seeds takes (a single take's beat z or mouth is one draw of a noisy figure),
 and the canvas and clip-end checks: no produced point off the canvas for 12 evenly spaced
 learned templates or any seed, the last frames' wrist speed against the clip's median and
-against the same frames when the speech goes on (the recording cut short), and a still body with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
+against the same frames when the speech goes on (the recording cut short), and a still body
+with a shut mouth on silence. --speaker PRESET adds a reference row: the synthetic
 speaker the model was trained on (gesturegen.data.synthetic), driven by the same recordings with
 --seeds hidden styles, its diversity taken with the neck of every take put where the first
 take's is (the model works neck-relative, so framing is no diversity it can make).
@@ -70,14 +71,15 @@ def end_rank(kp: np.ndarray) -> float:
     return float((peaks[:-1] < peaks[-1]).mean()) if len(peaks) > 1 else float("nan")
 
 
-def end_cut(model, wave: np.ndarray, seeds: int = 4) -> float:
+def end_cut(model, wave: np.ndarray, takes: list) -> float:
     """Is a fast clip end the clip's edge or its speech? The recording is cut at CUTS; the
     cut take's last END_FRAMES frames' largest wrist speed over that of the same frames in
-    the whole take (same seed), the median over cuts and seeds: about 1 where the end moves
-    as that speech does anyway, above 1 where the edge itself speeds the wrists."""
+    the whole take of the same seed (takes[s] is seed s's), the median over cuts and seeds:
+    about 1 where the end moves as that speech does anyway, above 1 where the edge itself
+    speeds the wrists."""
     ratios = []
-    for s in range(seeds):
-        whole = wrist_speed(model.synthesize(wave, seed=s)[0])
+    for s, take in enumerate(takes):
+        whole = wrist_speed(take)
         for share in CUTS:
             cut = wrist_speed(model.synthesize(wave[:int(share * len(wave))], seed=s)[0])
             n = len(cut)
@@ -98,7 +100,7 @@ def check(model_name: str, paths: list[str], seeds: int = 8, templates: int = 12
         m["end_jerk"] = max(end_jerk(t) for t in takes)
         m["end_speed"] = max(end_speed(t) for t in takes)
         m["end_rank"] = float(np.mean([end_rank(t) for t in takes]))
-        m["end_cut"] = end_cut(model, wave)
+        m["end_cut"] = end_cut(model, wave, takes[:4])  # seeds 0-3
         every = realism.summarize(per_take)
         every["diversity"] = m["diversity"]
         report["recordings"].append({"file": path, "seconds": len(wave) / SAMPLE_RATE,

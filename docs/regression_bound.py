@@ -30,6 +30,7 @@ import numpy as np
 
 from gesturegen import realism
 from gesturegen.data import features, synthetic
+from realism_check import wrist_speed  # this folder's: the wrists' mean speed per frame
 
 KEYS = ["speed_mean", "speed_p99", "stroke_fraction", "lr_corr", "range_x", "wrist_gap",
         "hand_shape", "smoothness"]
@@ -47,20 +48,11 @@ def clip_takes(wave: np.ndarray, style: dict, preset: str, draws: int, clip: int
 
 GROUP = 15  # clips joined for one beat z (about 64 s)
 WRISTS, LIPS = [4, 7], (87, 91)  # OpenPose body wrists; the inner lips' top and bottom
-
-
-def wrist_speed(kp: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(np.diff(kp[:, WRISTS, :2], axis=0), axis=-1).mean(-1)
+corr = realism._corr  # Pearson r, NaN for a constant
 
 
 def lip_gap(kp: np.ndarray) -> np.ndarray:
     return np.linalg.norm(kp[:, LIPS[0], :2] - kp[:, LIPS[1], :2], axis=-1)
-
-
-def corr(a: np.ndarray, b: np.ndarray) -> float:
-    n = min(len(a), len(b))
-    a, b = a[:n], b[:n]
-    return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
 
 
 def pooled_beat_z(takes: list, waves: list) -> float:
@@ -93,7 +85,8 @@ def bound(speaker_dir: str, clips: int, draws: int, preset: str, model=None) -> 
             rows_by[name].append(realism.measures(take))
             takes_by[name].append(take)
         if model is not None:
-            own = model.synthesize(wave, template_from=data)[0][:64]
+            own = model.synthesize(wave, template_from=data)[0][:len(data)]
+            data = data[:len(own)]
             takes_by["model"].append(own)
             r_model.append(corr(wrist_speed(own), wrist_speed(data)))
             r_lips.append(corr(lip_gap(own), lip_gap(data)))

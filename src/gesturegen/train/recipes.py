@@ -23,6 +23,7 @@ COUPLING_LAG = 4
 # the ground truth (10 % of its wrist velocity power above 5 Hz) cannot be predicted, and
 # asking a model for that much speed made it oscillate (40 % above 5 Hz with the coupling term)
 ENERGY_SMOOTHING = (1.0, 4.0, 6.0, 4.0, 1.0)
+WRISTS = (skeleton.HAND_ROOT_LEFT, skeleton.HAND_ROOT_RIGHT)  # what coupling and timing compare
 SPEED_EPS = 1e-8  # under a speed's square root, so a still wrist has a finite gradient
 
 
@@ -80,8 +81,7 @@ def timing_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     r 0.03, its lips at 0.89). This asks for the speed curve itself, whose L1 optimum over
     the speaker's chance is the median curve, slowing and speeding where the speech has it
     do so (gesturegen's `--timing-loss`, off by default)."""
-    wrists = [skeleton.HAND_ROOT_LEFT, skeleton.HAND_ROOT_RIGHT]
-    p, g = _smooth_time(pred[..., wrists]), _smooth_time(poses[..., wrists])
+    p, g = _smooth_time(pred[..., list(WRISTS)]), _smooth_time(poses[..., list(WRISTS)])
     speed = lambda x: ((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=2).add(SPEED_EPS).sqrt()  # noqa: E731
     return F.l1_loss(speed(p), speed(g))
 
@@ -123,10 +123,9 @@ def coupling_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     speech, the data's 0.3). A correlation is blind to timing and to scale, so this asks
     the hands to move as independently as the truth's without asking for less motion, as a
     covariance term did (gesturegen's `--coupling-loss`, off by default)."""
-    wrists = (skeleton.HAND_ROOT_LEFT, skeleton.HAND_ROOT_RIGHT)
     lag = COUPLING_LAG
     d_pred, d_true = pred[:, lag:] - pred[:, :-lag], poses[:, lag:] - poses[:, :-lag]
-    return F.l1_loss(_motion_corr(d_pred, *wrists), _motion_corr(d_true, *wrists))
+    return F.l1_loss(_motion_corr(d_pred, *WRISTS), _motion_corr(d_true, *WRISTS))
 
 
 def mouth_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
