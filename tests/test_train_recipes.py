@@ -182,39 +182,39 @@ def test_speed_loss_compares_speed_distributions_not_timing():
     assert float(speed_l1(step, truth)) < float(speed_l1(pred.detach(), truth))
 
 
-def test_timing_loss_asks_when_the_wrists_move_not_only_how_much():
-    from gesturegen.train.recipes import SPEED_EPS, energy_l1, timing_l1
+def test_timing_loss_asks_when_the_wrists_move_at_any_amount_of_motion():
+    from gesturegen.train.recipes import energy_l1, timing_corr
 
     t = torch.arange(64, dtype=torch.float32)
     # a stroke (a smooth step of 3 units over ~8 frames) early in the clip, and the same late
     stroke = lambda at: 3 * torch.sigmoid((t - at) / 2)  # noqa: E731
     truth, late = _two_wrists(stroke(16), stroke(16)), _two_wrists(stroke(44), stroke(44))
-    assert float(timing_l1(truth, truth)) == 0.0
-    # the same motion at another time: energy's speed term barely sees it, this one does
-    # (the spread term of energy_l1 sees the offset of the poses, so compare against still)
+    # (not 0: CORR_EPS in the r's denominator is 0.5 % of this stroke's speed variance)
+    assert float(timing_corr(truth, truth)) < 0.01
+    # blind to scale: the same stroke a third as large is as well timed ...
+    assert float(timing_corr(truth / 3, truth)) < 0.02
+    # ... and the same motion at another time is worse than none (its bump is where the
+    # truth's wrists are still: r < 0), which energy's speed term barely sees
     still = torch.zeros_like(truth)
-    assert float(timing_l1(late, truth)) > 0.9 * float(timing_l1(still, truth))
-    # hand-checked: wrists moving steadily at 0.5 a frame in x and y against still ones:
-    # each smoothed frame difference is (0.5, 0.5), a speed of sqrt(0.5) per wrist and frame
-    # (the still wrist's is sqrt(SPEED_EPS))
-    drift = _two_wrists(0.5 * t, 0.5 * t)
-    assert float(timing_l1(drift, still)) == pytest.approx(
-        math.sqrt(0.5 + SPEED_EPS) - math.sqrt(SPEED_EPS), rel=1e-5)
+    assert float(timing_corr(still, truth)) == pytest.approx(1.0, abs=1e-3)
+    assert float(timing_corr(late, truth)) > 1.1
+    assert float(energy_l1(late, truth)) < float(energy_l1(still, truth))
+    # hand-checked: the right wrist timed as the truth's (r = 1), the left still (r = 0)
+    half = _two_wrists(torch.zeros(64), 2 * stroke(16))
+    assert float(timing_corr(half, truth)) == pytest.approx(0.5, abs=0.01)
     # only the wrists count: moving every other point changes nothing
     others = truth.clone()
     others[..., :3] += t[None, :, None, None]
-    assert float(timing_l1(others, truth)) == 0.0 < float(energy_l1(others, truth))
-    # a still wrist has a finite gradient (0: a speed has no direction to start in) ...
+    assert float(timing_corr(others, truth)) < 0.01 < float(energy_l1(others, truth))
+    # a still wrist has a finite gradient ...
     pred = still.clone().requires_grad_(True)
-    timing_l1(pred, truth).backward()
+    timing_corr(pred, truth).backward()
     assert torch.isfinite(pred.grad).all()
-    # ... and a slow one is sped up around the truth's stroke (frames ~8-24), not elsewhere
-    pred = (0.2 * truth).requires_grad_(True)
-    timing_l1(pred, truth).backward()
-    step = pred.detach() - 0.005 * pred.grad / pred.grad.abs().max()
-    assert float(timing_l1(step, truth)) < float(timing_l1(pred.detach(), truth))
-    moved = pred.grad[0, :, 0, 3].abs()  # the right wrist's x, frame by frame
-    assert float(moved[48:].sum()) < 0.01 * float(moved[:48].sum())
+    # ... and a late stroke is pulled towards the truth's time: a small step lowers the loss
+    pred = late.clone().requires_grad_(True)
+    timing_corr(pred, truth).backward()
+    step = pred.detach() - 0.05 * pred.grad / pred.grad.abs().max()
+    assert float(timing_corr(step, truth)) < float(timing_corr(late, truth))
 
 
 def test_energy_loss_leaves_the_lips_to_the_speech():

@@ -82,8 +82,8 @@ from gesturegen.train.options import (GAN_INPUTS, NORMS, PRESET_NAMES, RECIPES, 
               help="Weight of an L1 on the inner lips' opening (shuts the mouth in the short "
                    "gaps between words; 0 = the paper's loss).")
 @click.option("--timing-loss", type=float, default=0.0, show_default=True,
-              help="Weight of an L1 on the wrists' speed at each frame against the ground "
-                   "truth's: when the hands move, not only how much (0 = the paper's loss).")
+              help="Weight of 1 - r between the wrists' speed curves and the ground truth's: "
+                   "when the hands move, blind to how much (0 = the paper's loss).")
 @click.option("--kl-weight", type=click.FloatRange(min=0), default=None,
               help="Weight of the template VAE's KL term (--recipe vae) [default: 0.1, "
                    "the reference's].")

@@ -81,7 +81,7 @@ class TrainOptions:
     coupling_loss: float = 0.0  # weight of the L1 of the hands' velocity correlation
     speed_loss: float = 0.0  # weight of the L1 between each clip's sorted speeds and the truth's
     lip_gap_loss: float = 0.0  # weight of the L1 on the inner lips' opening
-    timing_loss: float = 0.0  # weight of the L1 on the wrists' speed at each frame
+    timing_loss: float = 0.0  # weight of 1 - r of the wrists' speed curves against the truth's
     kl_weight: float | None = None  # the VAE's KL weight; None: the reference's LAMBDA_VAE_KL
     vae_head: str = "reference"  # the VAE encoder's mu / logvar layer (VAE_HEADS)
     pose_loss: str = "l1"  # the pose L1's weighting (POSE_LOSSES)

@@ -71,19 +71,20 @@ def speed_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(fast_p, fast_g)
 
 
-def timing_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
-    """L1 between the two wrists' speed at each frame (|frame difference| over x and y) and
-    the ground truth's, on trajectories smoothed as energy_l1's (poses (B, F, 2, 121)).
+def timing_corr(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """1 - Pearson r, over time, of each wrist's speed curve (|frame difference| over x and
+    y) and the ground truth's, per clip and wrist, on trajectories smoothed as energy_l1's
+    (poses (B, F, 2, 121)); a still wrist's r is 0 (CORR_EPS).
 
     Not in the paper: the timing-blind terms keep the wrists moving as fast as the truth's
-    but not when, and an L1 on positions reaches the truth's timing only through the path
-    (docs/results.md (t): the default's wrist speed correlates with its training clips' at
-    r 0.03, its lips at 0.89). This asks for the speed curve itself, whose L1 optimum over
-    the speaker's chance is the median curve, slowing and speeding where the speech has it
-    do so (gesturegen's `--timing-loss`, off by default)."""
+    but not when, and with them at the default's weights a model's wrist speed correlated
+    with its clips' at r 0.10 (docs/results.md (u)). This asks for the speed curve's shape,
+    when the hands move, and is blind to its scale, so unlike an L1 on the speed (which
+    slowed the motion where a stroke is uncertain, (t)) it cannot be met by moving less;
+    the energy term keeps the amount (gesturegen's `--timing-loss`, off by default)."""
     p, g = _smooth_time(pred[..., list(WRISTS)]), _smooth_time(poses[..., list(WRISTS)])
     speed = lambda x: ((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=2).add(SPEED_EPS).sqrt()  # noqa: E731
-    return F.l1_loss(speed(p), speed(g))
+    return (1.0 - _corr_over_time(speed(p), speed(g))).mean()
 
 
 def _smoothed_without_lips(pred: torch.Tensor, poses: torch.Tensor) -> tuple:
@@ -104,13 +105,18 @@ def _smooth_time(x: torch.Tensor) -> torch.Tensor:
     return out.reshape(b, c, p, -1).permute(0, 3, 1, 2)
 
 
-def _motion_corr(v: torch.Tensor, a: int, b: int) -> torch.Tensor:
-    """Pearson r over time of points a and b's displacements (B, T, 2, P), per clip and axis
-    (B, 2); a still point's r is 0 (CORR_EPS keeps the ratio finite)."""
-    x, y = v[..., a], v[..., b]
+def _corr_over_time(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Pearson r over dim 1 (time) of x and y (B, T, ...), per clip and trailing index; a
+    constant's r is 0 (CORR_EPS keeps the ratio finite)."""
     x, y = x - x.mean(dim=1, keepdim=True), y - y.mean(dim=1, keepdim=True)
     return (x * y).mean(dim=1) / (x.std(dim=1, unbiased=False) * y.std(dim=1, unbiased=False)
                                   + CORR_EPS)
+
+
+def _motion_corr(v: torch.Tensor, a: int, b: int) -> torch.Tensor:
+    """Pearson r over time of points a and b's displacements (B, T, 2, P), per clip and axis
+    (B, 2)."""
+    return _corr_over_time(v[..., a], v[..., b])
 
 
 def coupling_l1(pred: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
@@ -183,7 +189,7 @@ class GeneratorNet(nn.Module):
             ("motion", lambda_motion, motion_l1), ("energy", lambda_energy, energy_l1),
             ("mouth", lambda_mouth, mouth_l1), ("coupling", lambda_coupling, coupling_l1),
             ("speed", lambda_speed, speed_l1), ("lip_gap", lambda_lip_gap, lip_gap_l1),
-            ("timing", lambda_timing, timing_l1))
+            ("timing", lambda_timing, timing_corr))
             if weight]
         self.kind = kind  # 'none' | 'bp' | 'frame-bp' | 'vae'
         dim = generator.template_dim

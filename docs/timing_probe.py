@@ -1,0 +1,187 @@
+"""Where does a generator lose the wrists' timing: in what it hears, or in what it is asked?
+
+    python docs/timing_probe.py probe RUN [--checkpoint PT] [--data DIR]
+    python docs/timing_probe.py finetune RUN [--checkpoint PT] [--data DIR] [--steps 450]
+        [--variants l1,recipe,recipe+timing]
+
+`probe`: ridge regressions of the ground truth's wrist speed at each frame (both wrists, in
+pixels) from +-CONTEXT frames of: the power mel the generator is given, its log, the
+synthetic speaker's own prosodic events (`gesturegen.data.features`: onsets, pitch peaks,
+loudness), and the run's trained audio encoder's output. Fit on PROBE_CLIPS training clips,
+scored on TEST_CLIPS test clips as the r per clip, averaged. It says how much of the timing
+a linear read-out of each input can find.
+
+`finetune`: copies of the run's generator (an sdt-vae run: its VAE gives each clip's
+template) fine-tuned from the same weights for --steps steps on TRAIN_CLIPS clips, each with
+one objective: `l1` the paper's pixel-weighed L1 alone; `recipe` the run's own L1, mouth,
+energy, coupling and lip-gap terms (its discriminator left out); `recipe+timing` that plus
+`--timing-loss TIMING_WEIGHT`. After each third of the steps: the r of the generator's
+wrist speed against the ground truth's on test clips, each given its VAE template, and its
+wrists' mean speed beside the truth's. Needs the train extras (torch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import os
+
+import numpy as np
+
+CONTEXT = 4  # frames either side in a probe's input
+TRAIN_CLIPS, TEST_CLIPS = 1200, 150  # finetune's; probe fits on PROBE_CLIPS training clips
+PROBE_CLIPS = 600
+TIMING_WEIGHT = 2.0
+WRISTS_137, WRISTS_121 = [4, 7], [3, 6]  # OpenPose body wrists; the model's pose form's
+
+
+def _r(a, b) -> float:
+    from gesturegen.realism import _corr
+
+    return float(np.nanmean([_corr(x, y) for x, y in zip(a, b)]))
+
+
+def _with_context(x: np.ndarray) -> np.ndarray:
+    """(F, D) -> (F, D * (2 CONTEXT + 1)): each frame beside its neighbours (edges repeated)."""
+    p = np.pad(x, ((CONTEXT, CONTEXT), (0, 0)), mode="edge")
+    return np.concatenate([p[i:i + len(x)] for i in range(2 * CONTEXT + 1)], axis=1)
+
+
+def _probe_inputs(wave: np.ndarray, model) -> dict:
+    import torch
+
+    from gesturegen.data import features
+    from gesturegen.train.data import clip_features
+
+    mel = clip_features(wave)  # (80, 427)
+    edges = np.round(np.linspace(0, mel.shape[1], 65)).astype(int)
+    frames = np.stack([mel[:, a:b].mean(1) for a, b in zip(edges[:-1], edges[1:])])
+    f = features.analyse(wave, 64)
+    events = np.zeros((64, 3))
+    for col, (times, strength) in enumerate(((f["onsets"], f["onset_strength"]),
+                                             (f["pitch_peaks"], f["pitch_strength"]))):
+        for t, s in zip(times, strength):
+            events[min(int(t), 63), col] += s
+    events[:, 2] = f["loudness"]
+    with torch.no_grad():
+        enc = model.audio_encoder(torch.from_numpy(mel)[None], 64)[0].T.numpy()
+    return {"power mel": frames / (frames.mean() + 1e-9), "log mel": np.log(frames + 1e-8),
+            "speaker's prosodic events": events, "trained audio encoder": enc}
+
+
+def _wrist_speed_px(pose: np.ndarray) -> np.ndarray:
+    """(64, 3, 137) clip -> (64,) both wrists' speed, the first frame's repeated."""
+    s = np.linalg.norm(np.diff(pose[:, :2, WRISTS_137], axis=0), axis=1).sum(-1)
+    return np.concatenate([s[:1], s])
+
+
+def probe(run: str, checkpoint, data: str) -> None:
+    from gesturegen.train.runs import load_run
+
+    _, model, _ = load_run(run, checkpoint)
+    with open(os.path.join(data, "processed_137.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    split = {s: [r for r in rows if r["dataset"] == s][:n]
+             for s, n in (("train", PROBE_CLIPS), ("test", TEST_CLIPS))}
+    inputs, speed = {}, {}
+    for s, chosen in split.items():
+        inputs[s], speed[s] = [], []
+        for row in chosen:
+            with np.load(os.path.join(data, row["pose_fn"])) as z:
+                wave, pose = z["audio"], z["pose"][:64]
+            inputs[s].append({k: _with_context(v) for k, v in _probe_inputs(wave, model).items()})
+            speed[s].append(_wrist_speed_px(pose))
+    y = np.concatenate(speed["train"])
+    print(f"ridge probes of the wrists' speed, {len(split['train'])} train / "
+          f"{len(split['test'])} test clips, +-{CONTEXT} frames; r per test clip:")
+    for name in inputs["train"][0]:
+        x = np.concatenate([i[name] for i in inputs["train"]])
+        mu, sd = x.mean(0), x.std(0) + 1e-6
+        xs = (x - mu) / sd
+        best = -1.0
+        for lam in (1e1, 1e2, 1e3, 1e4):  # the best ridge on the test clips: an upper bound
+            w = np.linalg.solve(xs.T @ xs + lam * np.eye(xs.shape[1]), xs.T @ (y - y.mean()))
+            pred = [((i[name] - mu) / sd) @ w for i in inputs["test"]]
+            best = max(best, _r(pred, speed["test"]))
+        print(f"  {name:28s} {best:6.3f}")
+
+
+def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> None:
+    import torch
+
+    from gesturegen.train import data as tdata
+    from gesturegen.train.recipes import GeneratorNet, pixel_weights
+    from gesturegen.train.runs import load_run
+
+    config, generator, extras = load_run(run, checkpoint)
+    if extras["vae"] is None:
+        raise SystemExit(f"{run}: not an sdt-vae run; its clips' templates need its VAE")
+    mean, std = tdata.form_stats(config["stats"], True)
+    sets = {s: tdata.load_clips(data, s, config["stats"], True) for s in ("train", "test")}
+    mel = {s: torch.from_numpy(c.mel[:n]) for s, c, n in
+           (("train", sets["train"], TRAIN_CLIPS), ("test", sets["test"], TEST_CLIPS))}
+    poses = {s: torch.from_numpy(sets[s].poses[:len(mel[s])]) for s in mel}
+    with torch.no_grad():
+        codes = {s: torch.cat([extras["vae"].encoder(p[i:i + 200])[0]
+                               for i in range(0, len(p), 200)]) for s, p in poses.items()}
+
+    def speed(p):  # (B, F, 2, 121) normalised -> (B, F - 1) both wrists' speed in pixels
+        x = p[..., WRISTS_121].numpy() * std[:, WRISTS_121] + mean[:, WRISTS_121]
+        return np.linalg.norm(np.diff(x, axis=1), axis=2).sum(-1)
+
+    def timing(g) -> str:
+        g.eval()
+        with torch.no_grad():
+            pred = torch.cat([g(mel["test"][i:i + 50], 64, codes["test"][i:i + 50])
+                              for i in range(0, len(mel["test"]), 50)])
+        g.train()
+        a, b = speed(pred), speed(poses["test"])
+        return f"speed r {_r(a, b):.3f}, speed {a.mean():.1f} px (truth {b.mean():.1f})"
+
+    print(f"the run's generator: {timing(copy.deepcopy(generator))}")
+    o = config["options"]
+    recipe = dict(lambda_mouth=o["mouth_loss"], lambda_energy=o["energy_loss"],
+                  lambda_coupling=o["coupling_loss"], lambda_lip_gap=o["lip_gap_loss"])
+    objectives = {"l1": {}, "recipe": recipe,
+                  "recipe+timing": dict(recipe, lambda_timing=TIMING_WEIGHT)}
+    n = len(mel["train"])
+    for name in variants:
+        if name not in objectives:
+            raise SystemExit(f"unknown variant {name!r}; choose from {', '.join(objectives)}")
+        g = copy.deepcopy(generator).train()
+        net = GeneratorNet(g, n, "vae", codes["train"].numpy(), weights=pixel_weights(std, True),
+                           **objectives[name])
+        opt = torch.optim.Adam(g.parameters(), lr=o["lr"])
+        rng = np.random.default_rng(0)
+        for step in range(1, steps + 1):
+            idx = torch.from_numpy(rng.choice(n, o["batch_size"], replace=False))
+            loss, _ = net.losses(net(mel["train"][idx], poses["train"][idx], idx),
+                                 poses["train"][idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if step % max(1, steps // 3) == 0:
+                print(f"{name} step {step}: {timing(g)}", flush=True)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("probe", "finetune"))
+    ap.add_argument("run")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--data", default="data/s3r/xing")
+    ap.add_argument("--steps", type=int, default=450)
+    ap.add_argument("--variants", default="l1,recipe,recipe+timing")
+    a = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(2)
+    if a.what == "probe":
+        probe(a.run, a.checkpoint, a.data)
+    else:
+        finetune(a.run, a.checkpoint, a.data, a.steps, a.variants.split(","))
+
+
+if __name__ == "__main__":
+    main()
