@@ -4,8 +4,8 @@
     python docs/timing_probe.py finetune RUN [--checkpoint PT] [--data DIR] [--steps 450]
         [--variants l1,recipe,recipe+timing]
 
-`probe`: ridge regressions of the ground truth's wrist speed at each frame (both wrists, in
-pixels) from +-CONTEXT frames of: the power mel the generator is given, its log, the
+`probe`: ridge regressions of the ground truth's wrist speed at each frame (the two wrists'
+mean, in pixels) from +-CONTEXT frames of: the power mel the generator is given, its log, the
 synthetic speaker's own prosodic events (`gesturegen.data.features`: onsets, pitch peaks,
 loudness), and the run's trained audio encoder's output. Fit on PROBE_CLIPS training clips,
 scored on TEST_CLIPS test clips as the r per clip, averaged. It says how much of the timing
@@ -24,16 +24,14 @@ from __future__ import annotations
 
 import argparse
 import copy
-import csv
-import os
 
 import numpy as np
+from realism_check import wrist_speed  # this folder's: the wrists' mean speed per frame
 
 CONTEXT = 4  # frames either side in a probe's input
 TRAIN_CLIPS, TEST_CLIPS = 1200, 150  # finetune's; probe fits on PROBE_CLIPS training clips
 PROBE_CLIPS = 600
 TIMING_WEIGHT = 2.0
-WRISTS_137, WRISTS_121 = [4, 7], [3, 6]  # OpenPose body wrists; the model's pose form's
 
 
 def _r(a, b) -> float:
@@ -70,31 +68,22 @@ def _probe_inputs(wave: np.ndarray, model) -> dict:
             "speaker's prosodic events": events, "trained audio encoder": enc}
 
 
-def _wrist_speed_px(pose: np.ndarray) -> np.ndarray:
-    """(64, 3, 137) clip -> (64,) both wrists' speed, the first frame's repeated."""
-    s = np.linalg.norm(np.diff(pose[:, :2, WRISTS_137], axis=0), axis=1).sum(-1)
-    return np.concatenate([s[:1], s])
-
-
 def probe(run: str, checkpoint, data: str) -> None:
+    from gesturegen.data.sdt import load_split
     from gesturegen.train.runs import load_run
 
     _, model, _ = load_run(run, checkpoint)
-    with open(os.path.join(data, "processed_137.csv"), newline="") as f:
-        rows = list(csv.DictReader(f))
-    split = {s: [r for r in rows if r["dataset"] == s][:n]
-             for s, n in (("train", PROBE_CLIPS), ("test", TEST_CLIPS))}
     inputs, speed = {}, {}
-    for s, chosen in split.items():
-        inputs[s], speed[s] = [], []
-        for row in chosen:
-            with np.load(os.path.join(data, row["pose_fn"])) as z:
-                wave, pose = z["audio"], z["pose"][:64]
-            inputs[s].append({k: _with_context(v) for k, v in _probe_inputs(wave, model).items()})
-            speed[s].append(_wrist_speed_px(pose))
+    for split, n in (("train", PROBE_CLIPS), ("test", TEST_CLIPS)):
+        clips = load_split(data, split, limit=n)
+        inputs[split] = [{k: _with_context(v) for k, v in _probe_inputs(wave, model).items()}
+                         for wave in clips["audio"]]
+        # each frame's speed since the one before; the first frame repeats the second's
+        speed[split] = [np.concatenate([v[:1], v]) for v in
+                        (wrist_speed(np.swapaxes(pose, -1, -2)) for pose in clips["pose"])]
     y = np.concatenate(speed["train"])
-    print(f"ridge probes of the wrists' speed, {len(split['train'])} train / "
-          f"{len(split['test'])} test clips, +-{CONTEXT} frames; r per test clip:")
+    print(f"ridge probes of the wrists' speed, {len(speed['train'])} train / "
+          f"{len(speed['test'])} test clips, +-{CONTEXT} frames; r per test clip:")
     for name in inputs["train"][0]:
         x = np.concatenate([i[name] for i in inputs["train"]])
         mu, sd = x.mean(0), x.std(0) + 1e-6
@@ -111,7 +100,7 @@ def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> Non
     import torch
 
     from gesturegen.train import data as tdata
-    from gesturegen.train.recipes import GeneratorNet, pixel_weights
+    from gesturegen.train.recipes import WRISTS, GeneratorNet, pixel_weights
     from gesturegen.train.runs import load_run
 
     config, generator, extras = load_run(run, checkpoint)
@@ -126,8 +115,10 @@ def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> Non
         codes = {s: torch.cat([extras["vae"].encoder(p[i:i + 200])[0]
                                for i in range(0, len(p), 200)]) for s, p in poses.items()}
 
+    wrists = list(WRISTS)
+
     def speed(p):  # (B, F, 2, 121) normalised -> (B, F - 1) both wrists' speed in pixels
-        x = p[..., WRISTS_121].numpy() * std[:, WRISTS_121] + mean[:, WRISTS_121]
+        x = p[..., wrists].numpy() * std[:, wrists] + mean[:, wrists]
         return np.linalg.norm(np.diff(x, axis=1), axis=2).sum(-1)
 
     def timing(g) -> str:

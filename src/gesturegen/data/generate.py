@@ -145,13 +145,6 @@ def folder_waves(folder, clips: int) -> tuple[list[np.ndarray], list[str]]:
     return waves, sources
 
 
-def check_target(speaker_dir: Path, overwrite: bool) -> None:
-    """Refuse to write into a speaker folder that already holds files, unless overwriting."""
-    if speaker_dir.exists() and any(speaker_dir.iterdir()) and not overwrite:
-        raise ValueError(f"{speaker_dir}: already holds files; choose another -o or --speaker, "
-                         f"or pass --overwrite")
-
-
 def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
                    audio: str = "babble", languages=("en", "cmn"), jobs: int | None = None,
                    overwrite: bool = False, progress: bool = False,
@@ -197,7 +190,7 @@ def make_synthetic(out_dir, clips: int, seed: int = 0, speaker: str = "synth",
             raise ValueError(f"--audio {audio}: not babble, espeak, tts or an existing folder")
         waves, sources = folder_waves(audio, clips)
         clips = len(waves)
-    check_target(speaker_dir, overwrite)
+    sdt.check_target(speaker_dir, overwrite)
     tasks = []
     for t, start in enumerate(range(0, clips, CLIPS_PER_TASK)):
         ks = list(range(start, min(start + CLIPS_PER_TASK, clips)))

@@ -8,7 +8,6 @@ import shutil
 from pathlib import Path
 
 from gesturegen.data import sdt
-from gesturegen.data.generate import check_target
 from gesturegen.data.stats import STATS_NAME, write_stats
 from gesturegen.files import atomic_path
 
@@ -36,7 +35,7 @@ def merge_speakers(out_dir, sources, speaker: str | None = None, stats_from=None
     if stats_from is not None and not (Path(stats_from) / STATS_NAME).is_file():
         raise ValueError(f"{stats_from}: has no {STATS_NAME} to keep; run `gesturegen "
                          f"dataset stats {stats_from}` first")
-    check_target(out, overwrite)
+    sdt.check_target(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     speaker = speaker or out.name
     columns = list(sdt.CSV_COLUMNS)

@@ -12,7 +12,7 @@ import numpy as np
 
 from gesturegen.audio import CLIP_FRAMES, CLIP_SAMPLES, FPS, SAMPLE_RATE, ffmpeg_exe, load_audio
 from gesturegen.data import sdt
-from gesturegen.data.generate import check_target, finish_dataset
+from gesturegen.data.generate import finish_dataset
 from gesturegen.frontend import pad_or_trim
 from gesturegen.skeleton import channels_first
 from gesturegen.writers import read_keypoints
@@ -209,7 +209,7 @@ def import_recording(keypoints, audio, out_dir, speaker: str, fps: float | None 
     fps = _pick_fps(len(kp), wave.size / SAMPLE_RATE, fps, video_fps, kp_path)
     rec = prepare_recording(kp, fps, wave, kp_path)
     speaker_dir = Path(out_dir) / speaker
-    check_target(speaker_dir, overwrite)
+    sdt.check_target(speaker_dir, overwrite)
     rows = write_recording(speaker_dir, speaker, rec, "", kp_path.name, Path(audio).name)
     dropped = int(rec["drop"].sum())
     summary = finish_dataset(speaker_dir, rows, {

@@ -71,6 +71,13 @@ def write_clip(path, pose: np.ndarray, audio: np.ndarray) -> None:
         np.savez(f, pose=np.asarray(pose, np.float32), audio=np.asarray(audio, np.float32))
 
 
+def check_target(speaker_dir: Path, overwrite: bool) -> None:
+    """Refuse to write into a speaker folder that already holds files, unless overwriting."""
+    if speaker_dir.exists() and any(speaker_dir.iterdir()) and not overwrite:
+        raise ValueError(f"{speaker_dir}: already holds files; choose another -o or --speaker, "
+                         f"or pass --overwrite")
+
+
 def _clip_path(speaker_dir: Path, pose_fn: str) -> Path:
     return Path(os.path.join(speaker_dir, pose_fn))  # absolute pose_fn stays absolute
 

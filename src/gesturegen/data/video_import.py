@@ -7,7 +7,8 @@ import os
 from pathlib import Path
 
 from gesturegen.audio import FPS
-from gesturegen.data.generate import check_target, finish_dataset
+from gesturegen.data.generate import finish_dataset
+from gesturegen.data.sdt import check_target
 from gesturegen.data.video_track import track_video
 from gesturegen.writers import read_keypoints, write_keypoints
 from gesturegen.data.openpose_import import (check_speaker, load_recording_audio,
