@@ -75,6 +75,7 @@ def test_export_run_matches_torch_for_any_length(tmp_path):
     assert max(parity["max_abs_diff"]) <= 1e-4 and len(parity["max_abs_ref"]) == 3
     assert cfg.window.seconds == TRAINED_WINDOW_SECONDS < WindowConfig().seconds
     assert cfg.window.pause_seconds == TRAINED_PAUSE_SECONDS > WindowConfig().pause_seconds == 0
+    assert cfg.window.shut_lips and not WindowConfig().shut_lips
     assert "| training: steps | 20 |" in (out / "README.md").read_text()
     _, gen, extras = __import__("gesturegen.train", fromlist=["load_run"]).load_run(run)
     model = load_model(out)

@@ -78,6 +78,9 @@ class WindowConfig:
     # s: silence this long is rendered as silence on its own (runtime.Model._render_pauses);
     # 0 = never, as the reference implementation, whose checkpoints never heard quiet clips
     pause_seconds: float = 0.0
+    # shut the lips in the frames heard as silent (gesturegen.lips); off for the reference's
+    # checkpoints, whose output is kept as their code gives it
+    shut_lips: bool = False
 
 
 @dataclass
@@ -189,6 +192,8 @@ class ModelConfig:
         _check_range("window min_frames", w.min_frames, 1, frames)
         if int(w.min_frames) != w.min_frames:
             raise ValueError(f"window min_frames must be a whole number, got {w.min_frames}")
+        if not isinstance(w.shut_lips, bool):
+            raise ValueError(f"window shut_lips must be true or false, got {w.shut_lips!r}")
 
     @property
     def mean_2x121(self) -> np.ndarray:

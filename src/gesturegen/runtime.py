@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen import audio, flow, skeleton, templates
+from gesturegen import audio, flow, lips, skeleton, templates
 from gesturegen.audio import read_wave
 from gesturegen.config import (CONFIG_FILE, DECODER_FILE, ENCODER_FILE, GENERATOR_FILE,
                                TEMPLATES_FILE, ModelConfig, check_hashes)
@@ -203,6 +203,13 @@ class Model:
             bar.close()
         return out
 
+    def _silent_frames(self, wave: np.ndarray, frames: int) -> np.ndarray:
+        """(frames,) bool: which output frames the audio leaves silent (frontend.silent_frames)."""
+        silent = np.zeros(frames, dtype=bool)
+        rms = frame_rms(wave, frames, int(self.config.fps), self.config.sample_rate)
+        silent[:len(rms)] = silent_frames(rms)
+        return silent
+
     def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:
         """Render each pause of `window.pause_seconds` or more as silence on its own, faded in
         and out of the take over PAUSE_FADE frames, in place (0 s: never, the default).
@@ -220,9 +227,7 @@ class Model:
         if not cfg.window.pause_seconds > 0:
             return
         fps, sr = int(cfg.fps), cfg.sample_rate
-        silent = np.zeros(len(out), dtype=bool)
-        rms = frame_rms(wave, len(out), fps, sr)
-        silent[:len(rms)] = silent_frames(rms)
+        silent = self._silent_frames(wave, len(out))
         for a, b in long_pauses(silent, int(round(cfg.window.pause_seconds * fps)), PAUSE_MARGIN):
             fade_in = 0 if a == 0 else PAUSE_FADE
             fade_out = 0 if b == len(out) else PAUSE_FADE
@@ -282,12 +287,15 @@ class Model:
         else:
             poses = self.generate(wave, vector, progress=progress)
         duration = round(len(wave) / audio.SAMPLE_RATE, 4)
+        silent = self._silent_frames(wave, len(poses)) if self.config.window.shut_lips else None
         del wave  # an hour of audio is 230 MB: free it before the keypoints are made
         canvas = tuple(size) if size is not None else self.config.canvas
         keypoints = np.empty((len(poses), 137, 3), dtype=np.float32)
         for s in range(0, len(poses), CONVERT_FRAMES):  # chunks bound the temporaries
             keypoints[s:s + CONVERT_FRAMES] = skeleton.model_space_to_keypoints(
                 poses[s:s + CONVERT_FRAMES], self.config, canvas)
+        if silent is not None:
+            lips.shut_lips(keypoints, lips.closure(silent))
         meta = {
             "fps": float(self.config.fps),
             "canvas": {"width": int(canvas[0]), "height": int(canvas[1])},

@@ -43,7 +43,8 @@ MIN_GRAPH_FRAMES = 64
 # in 59 % of silent frames at 4.27 s, 84 % at 12 s, 80 % at 30 s): docs/results.md (j).
 TRAINED_WINDOW_SECONDS = 12.0
 # Our recipes train on quiet clips, which teach a shut mouth on silence alone; a bundle of
-# theirs renders pauses this long as silence (docs/results.md (m)).
+# theirs renders pauses this long as silence (docs/results.md (m)) and shuts the lips in the
+# silent frames between words, which they leave part-open (gesturegen.lips).
 TRAINED_PAUSE_SECONDS = 2.5
 
 log = logging.getLogger("gesturegen.export")
@@ -315,7 +316,8 @@ def config_from_run(config: dict, name: str, training: dict, metrics: dict) -> M
                     f"trained on speaker {training.get('speaker')}, "
                     f"{training.get('num_train_clips')} clips, {training.get('steps')} steps"
                     + (_init_words(training["init"]) if "init" in training else ""),
-        window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS, pause_seconds=TRAINED_PAUSE_SECONDS),
+        window=WindowConfig(seconds=TRAINED_WINDOW_SECONDS, pause_seconds=TRAINED_PAUSE_SECONDS,
+                            shut_lips=True),
         training=training, metrics=metrics)
 
 
