@@ -177,6 +177,17 @@ def test_motion_scale_like_the_paper_data(synth):
     assert lips.min() >= 0.0 and lips.max() < 32.0 and 5.0 < lips.mean() < 12.0
 
 
+def test_a_clip_starts_and_ends_mid_talk(synth):
+    """A clip is a stretch of talk going on: its wrists move at its first and last frames
+    as in its middle (simulated from its first frame, clips began with a lurch, the first step
+    3x the median, and slowed to 0.6x at the end)."""
+    poses, _, _ = _all_clips(synth)
+    speed = np.linalg.norm(np.diff(poses[:, :, :2, [4, 7]], axis=1), axis=2).mean(axis=(0, 2))
+    middle = np.median(speed[8:-8])
+    assert 0.7 < speed[:3].mean() / middle < 1.3
+    assert 0.7 < speed[-3:].mean() / middle < 1.3
+
+
 def test_mouth_follows_energy_in_every_clip(synth):
     poses, audio, _ = _all_clips(synth)
     lips = np.linalg.norm(poses[:, :, :2, 25 + 62] - poses[:, :, :2, 25 + 66], axis=-1)

@@ -25,7 +25,7 @@ from gesturegen.data import speaker3d as s3
 from gesturegen.data import speakers as sp
 from gesturegen.data.babble import babble
 from gesturegen.data.features import analyse
-from gesturegen.data.synthetic import sample_style, simulate_clip
+from gesturegen.data.synthetic import sample_style
 from gesturegen.skeleton import frames_major
 from gesturegen.writers import atomic_path
 
@@ -54,7 +54,8 @@ def _bank(n: int):
     from streams exactly as `gesturegen dataset synth --audio tts` cuts it (a clip cut from
     the middle of its own short stream has fewer pauses, so more gestures, than a set's: a
     fit to such clips missed a 300-clip set's wrists by 0.05-0.09 SW)."""
-    from gesturegen.data.generate import CLIPS_PER_TASK, _speech_waves
+    from gesturegen.data.generate import (CLIPS_PER_TASK, CONTEXT_FRAMES, CONTEXT_SAMPLES,
+                                         _speech_waves)
     from gesturegen.data.tts import installed
 
     waves = []
@@ -64,8 +65,9 @@ def _bank(n: int):
             waves += _speech_waves(job, CLIPS_PER_TASK)[0]
         waves = waves[:n]
     else:
-        waves = [babble(CLIP_SAMPLES, np.random.default_rng(10_000 + k)) for k in range(n)]
-    return [(w, analyse(w, CLIP_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
+        waves = [babble(CLIP_SAMPLES + 2 * CONTEXT_SAMPLES, np.random.default_rng(10_000 + k))
+                 for k in range(n)]
+    return [(w, analyse(w, CLIP_FRAMES + 2 * CONTEXT_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
             for k, w in enumerate(waves)]
 
 
@@ -121,8 +123,10 @@ def _start(base: dict) -> np.ndarray:
 
 
 def _simulate(params: dict, bank) -> np.ndarray:
-    return np.stack([simulate_clip(w, style, np.random.default_rng(30_000 + k), preset=params,
-                                   feats=f)["pose"] for k, (w, f, style) in enumerate(bank)])
+    from gesturegen.data.generate import simulate_in_context
+
+    return np.stack([simulate_in_context(w, style, np.random.default_rng(30_000 + k), params, f)
+                     for k, (w, f, style) in enumerate(bank)])
 
 
 FACE_POINTS = 9 + np.array([0, 4, 8, 12, 16, 19, 24, 30, 36, 45, 48, 54])  # contour, brows...

@@ -30,6 +30,12 @@ INFO_NAME = "dataset.json"
 MIN_SPEECH = 0.3  # a clip cut from a user's file needs speech in this share of its frames
 PAUSE_SECONDS = (1.5, 3.0)  # a long pause cut into a speaking clip (--long-pauses)
 PAUSE_EDGE = 0.3  # s of speech kept at least on either side of it
+# frames of the talk around a clip that its motion is simulated over, then cut away: a clip is
+# a stretch of talk that was going on, and a speaker planned from its first frame began every
+# clip with a lurch and slowed at its end (the wrists' first step 3x their median speed, the
+# last 0.6x; docs/results.md (v)). 15 frames are 16,000 samples, a whole number.
+CONTEXT_FRAMES = 15
+CONTEXT_SAMPLES = CONTEXT_FRAMES * SAMPLE_RATE // 15
 # dBFS: a quiet clip's room tone stays under the level at which the synthetic speaker would
 # hear a phrase in it (loudness PHRASE_LOUDNESS above the floor of a quiet clip's reference)
 ROOM_TONE_TOP_DB = QUIET_REF_DB - SILENCE_DB * (1.0 - PHRASE_LOUDNESS)
@@ -41,14 +47,40 @@ def _clip_seeds(seed: int, k: int):
 
 
 def _speech_waves(job: dict, n: int) -> tuple[list[np.ndarray], dict]:
-    """The task's clips cut from one espeak-ng or TTS stream, and what spoke them."""
+    """The task's clips cut from one espeak-ng or TTS stream, each with CONTEXT_SAMPLES of
+    the stream either side (with_context), and what spoke them."""
     rng = np.random.default_rng(np.random.SeedSequence([job["seed"], job["task"], 1]))
+    length = n * CLIP_SAMPLES + 2 * CONTEXT_SAMPLES
     if job["audio"] == "espeak":
-        stream, info = espeak_stream(n * CLIP_SAMPLES, rng, job["languages"])
+        stream, info = espeak_stream(length, rng, job["languages"])
     else:
-        stream, info = speech_stream(n * CLIP_SAMPLES, rng, job["languages"])
+        stream, info = speech_stream(length, rng, job["languages"])
         info = {**info, "voice": f"{info['engine']}:{info['voice']}"}
-    return [stream[i * CLIP_SAMPLES:(i + 1) * CLIP_SAMPLES] for i in range(n)], info
+    span = CLIP_SAMPLES + 2 * CONTEXT_SAMPLES
+    return [stream[i * CLIP_SAMPLES:i * CLIP_SAMPLES + span] for i in range(n)], info
+
+
+def with_context(wave: np.ndarray, before=None, after=None) -> np.ndarray:
+    """A clip's audio with CONTEXT_SAMPLES before and after it: the given talk around it,
+    else the clip's own ends mirrored (a room tone or a clip with no talk around it)."""
+    c = CONTEXT_SAMPLES
+    before = wave[c:0:-1] if before is None else before
+    after = wave[-2:-c - 2:-1] if after is None else after
+    return np.concatenate([before[-c:], wave, after[:c]]).astype(np.float32)
+
+
+def clip_of(span: np.ndarray) -> np.ndarray:
+    """The clip in the middle of a with_context span."""
+    return span[CONTEXT_SAMPLES:CONTEXT_SAMPLES + CLIP_SAMPLES]
+
+
+def simulate_in_context(span: np.ndarray, style: dict, rng, preset, feats=None) -> np.ndarray:
+    """The speaker's pose (CLIP_FRAMES, 3, 137) over the clip in the middle of `span`, its
+    motion simulated over the whole span (feats: the span's prosody, when the caller has it)
+    so that the clip starts and ends mid-talk."""
+    pose = simulate_clip(span, style, rng, CLIP_FRAMES + 2 * CONTEXT_FRAMES, preset,
+                         feats)["pose"]
+    return pose[CONTEXT_FRAMES:CONTEXT_FRAMES + CLIP_FRAMES]
 
 
 def _quiet_clip(job: dict, k: int) -> tuple[np.ndarray, str] | None:
@@ -94,7 +126,7 @@ def _make_task(job: dict) -> list[dict]:
     else:
         waves = [None] * len(ks)
     rows = []
-    for i, (k, wave) in enumerate(zip(ks, waves)):
+    for i, (k, span) in enumerate(zip(ks, waves)):  # spans: each clip with its context
         if job["audio"] == "folder":
             voice = {"language": "folder", "voice": job["sources"][i]}
         r_style, r_audio, r_motion = _clip_seeds(seed, k)
@@ -102,11 +134,14 @@ def _make_task(job: dict) -> list[dict]:
         quiet, spoke = _quiet_clip(job, k), voice
         if quiet is not None:  # nobody speaks: the speaker rests, lips shut, as recorded
             wave, what = quiet
+            span, paused = with_context(wave), ""
             spoke = {"language": "none", "voice": what}
-        elif wave is None:
-            wave = babble(CLIP_SAMPLES, r_audio)
-        wave, paused = (wave, "") if quiet is not None else _long_pause(job, k, wave)
-        pose = simulate_clip(wave, style, r_motion, preset=job["like"])["pose"]
+        else:
+            if span is None:
+                span = babble(CLIP_SAMPLES + 2 * CONTEXT_SAMPLES, r_audio)
+            wave, paused = _long_pause(job, k, clip_of(span))
+            span = with_context(wave, span[:CONTEXT_SAMPLES], span[-CONTEXT_SAMPLES:])
+        pose = simulate_in_context(span, style, r_motion, job["like"])
         name = f"{job['speaker']}-{k:06d}"
         pose_fn = f"clips/{name}.npz"
         # the motion follows the clean speech; room tone is heard as it is
@@ -125,18 +160,22 @@ def _make_task(job: dict) -> list[dict]:
 
 def folder_waves(folder, clips: int) -> tuple[list[np.ndarray], list[str]]:
     """Cut the speech files of a folder (sorted by name) into consecutive 64-frame clips;
-    returns the clips and the file (relative to the folder) each came from."""
+    returns the clips, each with its file's audio around it (with_context), and the file
+    (relative to the folder) each came from."""
     folder = Path(folder)
     files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_SUFFIXES)
     if not files:
         raise ValueError(f"{folder}: no audio files ({', '.join(AUDIO_SUFFIXES)}) in the folder")
     waves, sources = [], []
+    c = CONTEXT_SAMPLES
     for path in files:
         wave = load_audio(path)
         for start in range(0, wave.size - CLIP_SAMPLES + 1, CLIP_SAMPLES):
-            piece = wave[start:start + CLIP_SAMPLES]
+            end = start + CLIP_SAMPLES
+            piece = wave[start:end]
             if (analyse(piece, CLIP_FRAMES)["loudness"] > 0.2).mean() >= MIN_SPEECH:
-                waves.append(piece)
+                waves.append(with_context(piece, wave[start - c:start] if start >= c else None,
+                                          wave[end:end + c] if end + c <= wave.size else None))
                 sources.append(path.relative_to(folder).as_posix())
             if len(waves) == clips:
                 return waves, sources

@@ -40,6 +40,11 @@ BEAT_CHANCE = 0.9  # of a strong onset getting a beat, times the style's beat_ra
 BEAT_DROP = np.radians([2.0, 6.0, -4.0, -18.0])  # a beat's full drop, per joint
 BEAT_LOOP = np.radians([0.0, 0.0, 7.2, 0.0])  # its sideways swing (internal rotation)
 MODES = ("none", "right", "left", "both", "mirror")  # who gestures in a phrase
+# frames before a clip's first frame where its plan starts: a clip is cut from talk that was
+# going on, so a first stroke's preparation may begin before it; planned from frame 0, the
+# arms had to reach it in a frame or two, and every clip began with a lurch (the wrists' first
+# step 3x their median speed, docs/results.md (v))
+LEAD_FRAMES = 12.0
 
 
 def hand_shape(name: str) -> np.ndarray:
@@ -188,7 +193,8 @@ def plan_arms(feats: dict, rest: np.ndarray, space: dict, style: dict, rng,
     spans = phrases(feats["loudness"])
     for arm in arms:
         mid_phrase = bool(spans) and spans[0][0] <= 1
-        arm.key(0.0, arm.target("relaxed") if mid_phrase and rng.random() < 0.7 else arm.rest)
+        arm.key(-LEAD_FRAMES, arm.target("relaxed") if mid_phrase and rng.random() < 0.7
+                else arm.rest)
     threshold = 1.0 - 0.4 * style["beat_rate_gain"]
     for p, (a, b) in enumerate(spans):
         mode = MODES[rng.choice(len(MODES), p=style["mode_probs"])]
