@@ -2,7 +2,7 @@
 
     python docs/timing_probe.py probe RUN [--checkpoint PT] [--data DIR]
     python docs/timing_probe.py finetune RUN [--checkpoint PT] [--data DIR] [--steps 450]
-        [--variants l1,recipe,recipe+timing]
+        [--variants l1,recipe,recipe+timing=2]
 
 `probe`: ridge regressions of the ground truth's wrist speed at each frame (the two wrists'
 mean, in pixels) from +-CONTEXT frames of: the power mel the generator is given, its log, the
@@ -14,10 +14,13 @@ a linear read-out of each input can find.
 `finetune`: copies of the run's generator (an sdt-vae run: its VAE gives each clip's
 template) fine-tuned from the same weights for --steps steps on TRAIN_CLIPS clips, each with
 one objective: `l1` the paper's pixel-weighed L1 alone; `recipe` the run's own L1, mouth,
-energy, coupling and lip-gap terms (its discriminator left out); `recipe+timing` that plus
-`--timing-loss TIMING_WEIGHT`. After each third of the steps: the r of the generator's
-wrist speed against the ground truth's on test clips, each given its VAE template, and its
-wrists' mean speed beside the truth's. Needs the train extras (torch).
+energy, coupling and lip-gap terms (its discriminator left out); either followed by
+`+TERM=WEIGHT` to set a term's weight (mouth, energy, coupling, lip_gap, timing, motion,
+speed: `recipe+energy=2+timing=5`). After each third of the steps, on test clips each given
+its VAE template: the r of the generator's wrist speed against the ground truth's, its
+wrists' mean speed beside the truth's, and the beat z of `gesturegen.realism` over groups of
+BEAT_GROUP clips played one after another (the truth's beside it). Needs the train extras
+(torch).
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from realism_check import wrist_speed  # this folder's: the wrists' mean speed p
 CONTEXT = 4  # frames either side in a probe's input
 TRAIN_CLIPS, TEST_CLIPS = 1200, 150  # finetune's; probe fits on PROBE_CLIPS training clips
 PROBE_CLIPS = 600
-TIMING_WEIGHT = 2.0
+BEAT_GROUP = 15  # test clips (64 s) per beat z: a 4 s clip holds too few onsets for one
+TERMS = ("mouth", "energy", "coupling", "lip_gap", "timing", "motion", "speed")
 
 
 def _r(a, b) -> float:
@@ -96,9 +100,35 @@ def probe(run: str, checkpoint, data: str) -> None:
         print(f"  {name:28s} {best:6.3f}")
 
 
+def _objective(name: str, recipe: dict) -> dict:
+    """A variant's loss weights: `l1` or `recipe`, then any `+TERM=WEIGHT`."""
+    base, *terms = name.split("+")
+    if base not in ("l1", "recipe"):
+        raise SystemExit(f"variant {name!r}: start with l1 or recipe")
+    weights = dict(recipe) if base == "recipe" else {}
+    for term in terms:
+        key, _, value = term.partition("=")
+        if key not in TERMS or not value:
+            raise SystemExit(f"variant {name!r}: write +TERM=WEIGHT, TERM one of "
+                             f"{', '.join(TERMS)}")
+        weights[f"lambda_{key}"] = float(value)
+    return weights
+
+
+def _beat_z(wrists: np.ndarray, waves: np.ndarray) -> float:
+    """Mean beat z over groups of BEAT_GROUP clips, each group's clips played in a row
+    (wrists (N, F, 2, 2) pixels, waves (N, samples))."""
+    from gesturegen.realism import _beat_z as beat_z
+
+    z = [beat_z(np.concatenate(wrists[i:i + BEAT_GROUP]), np.concatenate(waves[i:i + BEAT_GROUP]),
+                15.0) for i in range(0, len(wrists) - BEAT_GROUP + 1, BEAT_GROUP)]
+    return float(np.nanmean(z))
+
+
 def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> None:
     import torch
 
+    from gesturegen.data.sdt import load_split
     from gesturegen.train import data as tdata
     from gesturegen.train.recipes import WRISTS, GeneratorNet, pixel_weights
     from gesturegen.train.runs import load_run
@@ -106,20 +136,32 @@ def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> Non
     config, generator, extras = load_run(run, checkpoint)
     if extras["vae"] is None:
         raise SystemExit(f"{run}: not an sdt-vae run; its clips' templates need its VAE")
+    o = config["options"]
+    recipe = dict(lambda_mouth=o["mouth_loss"], lambda_energy=o["energy_loss"],
+                  lambda_coupling=o["coupling_loss"], lambda_lip_gap=o["lip_gap_loss"])
+    objectives = {name: _objective(name, recipe) for name in variants}
     mean, std = tdata.form_stats(config["stats"], True)
     sets = {s: tdata.load_clips(data, s, config["stats"], True) for s in ("train", "test")}
     mel = {s: torch.from_numpy(c.mel[:n]) for s, c, n in
            (("train", sets["train"], TRAIN_CLIPS), ("test", sets["test"], TEST_CLIPS))}
     poses = {s: torch.from_numpy(sets[s].poses[:len(mel[s])]) for s in mel}
+    waves = load_split(data, "test", limit=len(mel["test"]))
+    assert waves["pose_fn"] == sets["test"].names[:len(mel["test"])]
+    waves = waves["audio"]
     with torch.no_grad():
         codes = {s: torch.cat([extras["vae"].encoder(p[i:i + 200])[0]
                                for i in range(0, len(p), 200)]) for s, p in poses.items()}
 
     wrists = list(WRISTS)
 
-    def speed(p):  # (B, F, 2, 121) normalised -> (B, F - 1) both wrists' speed in pixels
-        x = p[..., wrists].numpy() * std[:, wrists] + mean[:, wrists]
-        return np.linalg.norm(np.diff(x, axis=1), axis=2).sum(-1)
+    def pixels(p):  # (B, F, 2, 121) normalised -> (B, F, 2 wrists, 2) neck-relative pixels
+        return np.swapaxes(p[..., wrists].numpy() * std[:, wrists] + mean[:, wrists], -1, -2)
+
+    def speed(x):  # -> (B, F - 1) both wrists' speed in pixels
+        return np.linalg.norm(np.diff(x, axis=1), axis=-1).sum(-1)
+
+    truth = pixels(poses["test"])
+    print(f"the truth: speed {speed(truth).mean():.1f} px, beat z {_beat_z(truth, waves):.2f}")
 
     def timing(g) -> str:
         g.eval()
@@ -127,19 +169,13 @@ def finetune(run: str, checkpoint, data: str, steps: int, variants: list) -> Non
             pred = torch.cat([g(mel["test"][i:i + 50], 64, codes["test"][i:i + 50])
                               for i in range(0, len(mel["test"]), 50)])
         g.train()
-        a, b = speed(pred), speed(poses["test"])
-        return f"speed r {_r(a, b):.3f}, speed {a.mean():.1f} px (truth {b.mean():.1f})"
+        x = pixels(pred)
+        a, b = speed(x), speed(truth)
+        return f"speed r {_r(a, b):.3f}, speed {a.mean():.1f} px, beat z {_beat_z(x, waves):.2f}"
 
     print(f"the run's generator: {timing(copy.deepcopy(generator))}")
-    o = config["options"]
-    recipe = dict(lambda_mouth=o["mouth_loss"], lambda_energy=o["energy_loss"],
-                  lambda_coupling=o["coupling_loss"], lambda_lip_gap=o["lip_gap_loss"])
-    objectives = {"l1": {}, "recipe": recipe,
-                  "recipe+timing": dict(recipe, lambda_timing=TIMING_WEIGHT)}
     n = len(mel["train"])
     for name in variants:
-        if name not in objectives:
-            raise SystemExit(f"unknown variant {name!r}; choose from {', '.join(objectives)}")
         g = copy.deepcopy(generator).train()
         net = GeneratorNet(g, n, "vae", codes["train"].numpy(), weights=pixel_weights(std, True),
                            **objectives[name])
@@ -163,7 +199,7 @@ def main(argv=None) -> None:
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--data", default="data/s3r/xing")
     ap.add_argument("--steps", type=int, default=450)
-    ap.add_argument("--variants", default="l1,recipe,recipe+timing")
+    ap.add_argument("--variants", default="l1,recipe,recipe+timing=2")
     a = ap.parse_args(argv)
     import torch
 
