@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gesturegen.audio import AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, SAMPLE_RATE, load_audio
+from gesturegen.audio import (AUDIO_SUFFIXES, CLIP_FRAMES, CLIP_SAMPLES, FPS, SAMPLE_RATE,
+                              load_audio)
 from gesturegen.data import sdt
 from gesturegen.data.augment import augment, describe, room_tone
 from gesturegen.data.espeak import LANGUAGES, available, espeak_stream
@@ -32,10 +33,10 @@ PAUSE_SECONDS = (1.5, 3.0)  # a long pause cut into a speaking clip (--long-paus
 PAUSE_EDGE = 0.3  # s of speech kept at least on either side of it
 # frames of the talk around a clip that its motion is simulated over, then cut away: a clip is
 # a stretch of talk that was going on, and a speaker planned from its first frame began every
-# clip with a lurch and slowed at its end (the wrists' first step 3x their median speed, the
-# last 0.6x; docs/results.md (v)). 15 frames are 16,000 samples, a whole number.
+# clip with a lurch and slowed at its end (the wrists' first step 2.9x their median speed,
+# the last 0.7x; docs/results.md (v)). 15 frames are 16,000 samples, a whole number.
 CONTEXT_FRAMES = 15
-CONTEXT_SAMPLES = CONTEXT_FRAMES * SAMPLE_RATE // 15
+CONTEXT_SAMPLES = CONTEXT_FRAMES * SAMPLE_RATE // FPS
 # dBFS: a quiet clip's room tone stays under the level at which the synthetic speaker would
 # hear a phrase in it (loudness PHRASE_LOUDNESS above the floor of a quiet clip's reference)
 ROOM_TONE_TOP_DB = QUIET_REF_DB - SILENCE_DB * (1.0 - PHRASE_LOUDNESS)
