@@ -180,7 +180,7 @@ def test_motion_scale_like_the_paper_data(synth):
 def test_a_clip_starts_and_ends_mid_talk(synth):
     """A clip is a stretch of talk going on: its wrists move at its first and last frames
     as in its middle (simulated from its first frame, clips began with a lurch, the first step
-    3x the median, and slowed to 0.6x at the end)."""
+    3x the median, and slowed to 0.7x at the end)."""
     poses, _, _ = _all_clips(synth)
     speed = np.linalg.norm(np.diff(poses[:, :, :2, [4, 7]], axis=1), axis=2).mean(axis=(0, 2))
     middle = np.median(speed[8:-8])

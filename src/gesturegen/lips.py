@@ -2,7 +2,7 @@
 
 Our models close the lips after a word, as their speaker does, but leave them part-open in the
 silent frame before the next word and in a one-frame (67 ms) gap between two words: on
-recorded speech the default's lips were shut in 0.72 of the silent frames, its speaker's in
+recorded speech the default's lips were shut in 0.73 of the silent frames, its speaker's in
 1.00 (docs/results.md (r), (v)). `window.shut_lips` in model.json asks the runtime to close
 them there from the audio, as the pause pass renders long pauses from silence.
 """
@@ -17,8 +17,9 @@ from gesturegen import skeleton
 # the outer lip's middle five and the inner lip's middle three; the four corners stay.
 UPPER_LIP_137 = skeleton.FACE.start + np.array([49, 50, 51, 52, 53, 61, 62, 63])
 LOWER_LIP_137 = skeleton.FACE.start + np.array([59, 58, 57, 56, 55, 67, 66, 65])
-INNER_UPPER_137 = skeleton.FACE.start + np.array([61, 62, 63])
-INNER_LOWER_137 = skeleton.FACE.start + np.array([67, 66, 65])  # facing 61, 62, 63
+# the facing inner-lip points of skeleton's 121 form, in 137 indexing
+INNER_UPPER_137 = skeleton.KEEP_121[skeleton.INNER_UPPER_121]
+INNER_LOWER_137 = skeleton.KEEP_121[skeleton.INNER_LOWER_121]
 # A silent frame with sound on both sides is shut this far: lips that part again 67 ms later
 # pass half-way, where a full closure every word would make the mouth snap shut and open.
 BETWEEN_WORDS = 0.5

@@ -168,8 +168,10 @@ class Model:
         seg = np.concatenate([before, wave[a:b], after])
         return self._run(seg, frames + 2 * EDGE_FRAMES, vector)[EDGE_FRAMES:EDGE_FRAMES + frames]
 
-    def generate(self, wave: np.ndarray, vector, progress: bool = False) -> np.ndarray:
-        """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long."""
+    def generate(self, wave: np.ndarray, vector, progress: bool = False,
+                 silent: np.ndarray | None = None) -> np.ndarray:
+        """Whole wave -> (F, 2, 121) normalized poses, windowed and cross-faded if long;
+        `silent`: its frames' silence (_silent_frames), when the caller has it."""
         cfg = self.config
         total = audio.num_frames(len(wave), cfg.sample_rate, int(cfg.fps))
         fps, sr = int(cfg.fps), cfg.sample_rate
@@ -180,7 +182,7 @@ class Model:
             out = self._run_window(wave, 0, total, vector)
         else:
             out = self._run_windows(wave, windows, vector, progress)
-        self._render_pauses(wave, out, vector)
+        self._render_pauses(wave, out, vector, silent)
         return out
 
     def _run_windows(self, wave: np.ndarray, windows: list, vector, progress: bool) -> np.ndarray:
@@ -210,7 +212,7 @@ class Model:
         silent[:len(rms)] = silent_frames(rms)
         return silent
 
-    def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector) -> None:
+    def _render_pauses(self, wave: np.ndarray, out: np.ndarray, vector, silent=None) -> None:
         """Render each pause of `window.pause_seconds` or more as silence on its own, faded in
         and out of the take over PAUSE_FADE frames, in place (0 s: never, the default).
 
@@ -227,7 +229,8 @@ class Model:
         if not cfg.window.pause_seconds > 0:
             return
         fps, sr = int(cfg.fps), cfg.sample_rate
-        silent = self._silent_frames(wave, len(out))
+        if silent is None:
+            silent = self._silent_frames(wave, len(out))
         for a, b in long_pauses(silent, int(round(cfg.window.pause_seconds * fps)), PAUSE_MARGIN):
             fade_in = 0 if a == 0 else PAUSE_FADE
             fade_out = 0 if b == len(out) else PAUSE_FADE
@@ -278,23 +281,27 @@ class Model:
         # in place where the wave is ours, not the caller's array
         wave = dither_digital_silence(wave, in_place=not (
             isinstance(audio_or_path, np.ndarray) and np.shares_memory(wave, audio_or_path)))
-        if self.flow is not None:
-            poses, tmeta = self.flow.generate(wave, seed, temperature,
-                                              self.config.window.min_frames)
-        elif temperature is not None:
+        if self.flow is None and temperature is not None:
             raise templates.TemplateError(f"model {self.name!r} is not a flow; it takes no "
                                           f"temperature")
+        # which frames are silent, once: the pause pass and the lips both ask (1.2 s an hour)
+        window = self.config.window
+        silent = (self._silent_frames(wave, audio.num_frames(len(wave), self.config.sample_rate,
+                                                             int(self.config.fps)))
+                  if window.shut_lips or (self.flow is None and window.pause_seconds > 0)
+                  else None)
+        if self.flow is not None:
+            poses, tmeta = self.flow.generate(wave, seed, temperature, window.min_frames)
         else:
-            poses = self.generate(wave, vector, progress=progress)
+            poses = self.generate(wave, vector, progress=progress, silent=silent)
         duration = round(len(wave) / audio.SAMPLE_RATE, 4)
-        silent = self._silent_frames(wave, len(poses)) if self.config.window.shut_lips else None
         del wave  # an hour of audio is 230 MB: free it before the keypoints are made
         canvas = tuple(size) if size is not None else self.config.canvas
         keypoints = np.empty((len(poses), 137, 3), dtype=np.float32)
         for s in range(0, len(poses), CONVERT_FRAMES):  # chunks bound the temporaries
             keypoints[s:s + CONVERT_FRAMES] = skeleton.model_space_to_keypoints(
                 poses[s:s + CONVERT_FRAMES], self.config, canvas)
-        if silent is not None:
+        if window.shut_lips:
             lips.shut_lips(keypoints, lips.closure(silent))
         meta = {
             "fps": float(self.config.fps),

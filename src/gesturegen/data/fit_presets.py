@@ -67,7 +67,8 @@ def _bank(n: int):
     else:
         waves = [babble(CLIP_SAMPLES + 2 * CONTEXT_SAMPLES, np.random.default_rng(10_000 + k))
                  for k in range(n)]
-    return [(w, analyse(w, CLIP_FRAMES + 2 * CONTEXT_FRAMES), sample_style(np.random.default_rng(20_000 + k)))
+    span = CLIP_FRAMES + 2 * CONTEXT_FRAMES  # each clip with the talk around it
+    return [(w, analyse(w, span), sample_style(np.random.default_rng(20_000 + k)))
             for k, w in enumerate(waves)]
 
 
